@@ -1,0 +1,1 @@
+"""The ``cadel`` command line: a thin layer over the library, one module per command group."""

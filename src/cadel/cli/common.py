@@ -1,0 +1,49 @@
+"""Options shared by the commands: the scenario argument and ``--set`` overrides."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+from rich.console import Console
+
+from cadel.config import Scenario, load_scenario
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+console = Console(highlight=False)
+err_console = Console(stderr=True, highlight=False)
+
+
+def scenario_options(func: F) -> F:
+    """Add ``[SCENARIO]`` and ``--set KEY=VALUE`` (repeatable) to a command."""
+    func = click.option(
+        "--set",
+        "overrides",
+        multiple=True,
+        metavar="KEY=VALUE",
+        help="Override a scenario value, e.g. --set patient.forearm_mass_kg=1.8 (repeatable).",
+    )(func)
+    func = click.argument(
+        "scenario", required=False, type=click.Path(dir_okay=False, path_type=Path)
+    )(func)
+    return func
+
+
+def load(scenario: Path | None, overrides: tuple[str, ...]) -> Scenario:
+    """Load the scenario file (or the built-in default) with overrides."""
+    return load_scenario(scenario, overrides)
+
+
+def out_option(default: str) -> Callable[[F], F]:
+    """``--out DIR`` for commands that write files."""
+    return click.option(
+        "--out",
+        "out_dir",
+        type=click.Path(file_okay=False, path_type=Path),
+        default=default,
+        show_default=True,
+        help="Folder for the files written.",
+    )

@@ -1,0 +1,90 @@
+"""``cadel config``: write the default scenario, show effective values."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+from rich.markup import escape
+from rich.table import Table
+
+from cadel.cli.common import console, load, scenario_options
+from cadel.config import default_scenario_text
+from cadel.errors import ConfigError
+from cadel.io import atomic_write_text
+
+
+@click.group()
+def config() -> None:
+    """Scenario files: write the commented default, show effective values.
+
+    \b
+    Example:
+      cadel config init my-patient.toml
+      cadel config show my-patient.toml --set patient.forearm_mass_kg=1.8
+    """
+
+
+@config.command("init")
+@click.argument("path", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--force", is_flag=True, help="Overwrite an existing file.")
+def init(path: Path, force: bool) -> None:
+    """Write the built-in default scenario, with a comment on every value, to PATH.
+
+    \b
+    Example:
+      cadel config init scenario.toml
+    """
+    if path.exists() and not force:
+        raise ConfigError(f"{str(path)!r} already exists; use --force to overwrite it")
+    atomic_write_text(path, default_scenario_text())
+    console.print(f"wrote the default scenario to {path}")
+
+
+@config.command("show")
+@scenario_options
+def show(scenario: Path | None, overrides: tuple[str, ...]) -> None:
+    """Print the effective values of SCENARIO (default: the built-in device) with units.
+
+    \b
+    Example:
+      cadel config show --set device.supply_voltage_v=11.1
+    """
+    sc = load(scenario, overrides)
+    table = Table(title=f"scenario: {sc.source}", show_lines=False)
+    table.add_column("setting")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+    for key, value in sc.flat_items():
+        table.add_row(key, escape(_fmt(value)), unit_of(key))
+    console.print(table)
+    if sc.overrides:
+        console.print("overrides: " + ", ".join(sc.overrides))
+
+
+_SUFFIX_UNITS = {
+    "_m": "m", "_kg": "kg", "_s": "s", "_v": "V", "_a": "A", "_nm": "N·m", "_deg": "deg",
+    "_rpm": "rpm", "_hz": "Hz", "_n": "N", "_h": "H", "_ohm": "Ω", "_kg_m2": "kg·m²",
+    "_deg_s": "deg/s", "_deg_s2": "deg/s²", "_nm_s_per_rad": "N·m·s/rad", "_nm_per_a": "N·m/A",
+    "_rad_s": "rad/s",
+}
+
+
+def unit_of(key: str) -> str:
+    """The unit encoded in a key's suffix (longest match), or '' for dimensionless."""
+    name = key.split(".")[-1].split("[")[0]
+    best = ""
+    for suf, unit in _SUFFIX_UNITS.items():
+        if name.endswith(suf) and len(suf) > len(best):
+            best = suf
+    if key.endswith("overshoot"):
+        return "fraction"
+    return _SUFFIX_UNITS.get(best, "")
+
+
+def _fmt(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    return str(value)

@@ -1,0 +1,47 @@
+"""``cadel emulate``: run emulated XL430-W250-T servos on a pseudo-terminal."""
+
+from __future__ import annotations
+
+import click
+
+from cadel.errors import ConfigError
+
+
+def _parse_ids(text: str) -> list[int]:
+    try:
+        ids = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError as err:
+        raise ConfigError(f"--ids must be a comma-separated list of integers, got {text!r}") from err
+    if not ids:
+        raise ConfigError(f"--ids must name at least one servo, got {text!r}")
+    return ids
+
+
+@click.command("emulate")
+@click.option("--ids", default="1,2", show_default=True, help="Comma-separated servo IDs.")
+@click.option("--baud", default=1_000_000, show_default=True, type=int,
+              help="Baud rate the servos start at (an XL430 rate; set the same in the host).")
+@click.option("--wire-timing", is_flag=True,
+              help="Add wire time (10 bits/byte) and Return Delay Time to every answer.")
+@click.option("--coupled", is_flag=True,
+              help="Couple the servos through the forearm of the default scenario.")
+def emulate(ids: str, baud: int, wire_timing: bool, coupled: bool) -> None:
+    """Emulate XL430-W250-T servos on a pty; print the port path and run until Ctrl-C.
+
+    \b
+    Example:
+      cadel emulate --ids 1,2 --baud 1000000 --wire-timing
+      # then, in Python: PortHandler('/dev/pts/N').openPort()
+    """
+    from cadel.hardware.emulator import Emulator
+
+    emu = Emulator(_parse_ids(ids), baud=baud, wire_timing=wire_timing, coupled=coupled)
+    emu.start()
+    click.echo(emu.port)
+    click.echo(f"emulating XL430-W250-T ids {emu.ids} at {baud} baud; Ctrl-C to stop", err=True)
+    try:
+        emu.run_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.stop()

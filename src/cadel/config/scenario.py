@@ -1,0 +1,302 @@
+"""Loading, overriding and validating scenario files.
+
+A scenario is one TOML file (``cadel config init PATH`` writes the commented default).
+:func:`load_scenario` reads it (or the built-in default), applies ``--set key=value``
+overrides, validates every field and returns a frozen :class:`Scenario`.  Every problem
+becomes one :class:`~cadel.errors.ConfigError` sentence naming the field, the value and
+the expectation.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from cadel.config.schema import ScenarioModel
+from cadel.errors import ConfigError
+
+DEFAULT_NAME = "default.toml"
+
+
+def default_scenario_text() -> str:
+    """The commented TOML text of the built-in default scenario."""
+    return resources.files("cadel.config").joinpath(DEFAULT_NAME).read_text(encoding="utf-8")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario.
+
+    Attributes
+    ----------
+    model : ScenarioModel
+        The validated sections, in the file's (edge) units.
+    source : str
+        Where it came from: a path, or ``"<built-in default>"``.
+    overrides : tuple of str
+        The ``key=value`` overrides applied on top of the file.
+    """
+
+    model: ScenarioModel
+    source: str
+    overrides: tuple[str, ...] = ()
+
+    @property
+    def device(self):  # noqa: ANN201 - pydantic section
+        return self.model.device
+
+    @property
+    def patient(self):  # noqa: ANN201
+        return self.model.patient
+
+    @property
+    def trajectory(self):  # noqa: ANN201
+        return self.model.trajectory
+
+    @property
+    def specs(self):  # noqa: ANN201
+        return self.model.specs
+
+    @property
+    def simulation(self):  # noqa: ANN201
+        return self.model.simulation
+
+    @property
+    def controllers(self) -> tuple[dict[str, Any], ...]:
+        return self.model.controllers
+
+    def as_dict(self) -> dict[str, Any]:
+        """All effective values as nested plain data (edge units)."""
+        return self.model.model_dump(mode="json")
+
+    def flat_items(self) -> list[tuple[str, Any]]:
+        """Effective values as ``(dotted.key, value)`` pairs, in file order."""
+        return list(_flatten(self.as_dict()))
+
+    def with_overrides(self, overrides: Iterable[str]) -> Scenario:
+        """A new scenario with more ``key=value`` overrides applied and validated."""
+        data = self.as_dict()
+        ov = tuple(overrides)
+        apply_overrides(data, ov)
+        return Scenario(validate(data), self.source, self.overrides + ov)
+
+
+def load_scenario(path: str | Path | None = None, overrides: Iterable[str] = ()) -> Scenario:
+    """Read, override and validate a scenario.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        A TOML scenario file; ``None`` uses the built-in default device.
+    overrides : iterable of str
+        ``section.key=value`` settings applied after reading, e.g.
+        ``"patient.forearm_mass_kg=1.8"``; the value is parsed as TOML (numbers,
+        booleans, arrays, quoted or bare strings).
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ConfigError
+        For a missing or unreadable file, invalid TOML, an unknown key, or a value
+        outside its valid range.
+
+    Examples
+    --------
+    >>> sc = load_scenario(overrides=["patient.forearm_mass_kg=1.8"])
+    >>> sc.patient.forearm_mass_kg
+    1.8
+    """
+    if path is None:
+        text, source = default_scenario_text(), "<built-in default>"
+    else:
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except FileNotFoundError as err:
+            raise ConfigError(f"scenario file {str(p)!r} does not exist") from err
+        except OSError as err:
+            raise ConfigError(f"scenario file {str(p)!r} cannot be read: {err.strerror}") from err
+        source = str(p)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"scenario file {source} is not valid TOML: {err}") from err
+    ov = tuple(overrides)
+    apply_overrides(data, ov)
+    return Scenario(validate(data), source, ov)
+
+
+def validate(data: Mapping[str, Any]) -> ScenarioModel:
+    """Validate raw scenario data; raise :class:`ConfigError` with the first problem."""
+    try:
+        model = ScenarioModel.model_validate(dict(data))
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, data)) from None
+    _validate_controllers(model)
+    return model
+
+
+def _validate_controllers(model: ScenarioModel) -> None:
+    try:
+        from cadel.control.factory import validate_controller_spec
+    except ImportError:  # the design suite is optional for config-only use
+        return
+    for i, spec in enumerate(model.controllers):
+        validate_controller_spec(spec, where=f"controllers[{i}]")
+
+
+def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> None:
+    """Apply ``dotted.key=value`` overrides to raw scenario data in place.
+
+    List items are addressed by index: ``trajectory.segments[1].duration_s=20``.
+    """
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"override {item!r} must have the form section.key=value")
+        value = _parse_value(raw.strip())
+        target: Any = data
+        parts = _split_key(key)
+        for j, part in enumerate(parts[:-1]):
+            nxt = parts[j + 1]
+            if isinstance(part, int):
+                if not isinstance(target, list) or part >= len(target):
+                    raise ConfigError(f"override {key!r}: index [{part}] does not exist")
+                target = target[part]
+                continue
+            if not isinstance(target, dict):
+                raise ConfigError(f"override {key!r}: {part!r} is not a section")
+            if part not in target:
+                target[part] = [] if isinstance(nxt, int) else {}
+            target = target[part]
+        last = parts[-1]
+        if isinstance(last, int):
+            if not isinstance(target, list) or last >= len(target):
+                raise ConfigError(f"override {key!r}: index [{last}] does not exist")
+            target[last] = value
+        elif isinstance(target, dict):
+            target[last] = value
+        else:
+            raise ConfigError(f"override {key!r}: the parent is not a section")
+
+
+def _split_key(key: str) -> list[str | int]:
+    parts: list[str | int] = []
+    for chunk in key.split("."):
+        name, _, rest = chunk.partition("[")
+        if name:
+            parts.append(name)
+        while rest:
+            idx, _, rest = rest.partition("]")
+            if not idx.isdigit():
+                raise ConfigError(f"override key {key!r} has a bad index [{idx}]")
+            parts.append(int(idx))
+            rest = rest.lstrip("[")
+    if not parts:
+        raise ConfigError(f"override key {key!r} is empty")
+    return parts
+
+
+def _parse_value(raw: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw  # a bare string such as a method name
+
+
+_MESSAGES = {
+    "greater_than": "must be > {gt}",
+    "greater_than_equal": "must be >= {ge}",
+    "less_than": "must be < {lt}",
+    "less_than_equal": "must be <= {le}",
+    "float_parsing": "must be a number",
+    "float_type": "must be a number",
+    "int_parsing": "must be a whole number",
+    "int_type": "must be a whole number",
+    "int_from_float": "must be a whole number",
+    "bool_parsing": "must be true or false",
+    "bool_type": "must be true or false",
+    "finite_number": "must be a finite number",
+    "extra_forbidden": "is not a known setting",
+    "missing": "is required",
+    "literal_error": "must be one of {expected}",
+    "tuple_type": "must be an array",
+    "too_short": "must have {min_length} items",
+    "too_long": "must have {max_length} items",
+    "model_type": "must be a table",
+    "dict_type": "must be a table",
+    "string_type": "must be a string",
+}
+
+
+def format_validation_error(err: ValidationError, data: Mapping[str, Any]) -> str:
+    """One sentence for the first error of a pydantic ``ValidationError``."""
+    e = err.errors(include_url=False)[0]
+    loc = _format_loc(e["loc"])
+    kind = e["type"]
+    ctx = {
+        k: (f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else v)
+        for k, v in (e.get("ctx") or {}).items()
+    }
+    if kind == "value_error":
+        msg = str(ctx.get("error", e["msg"]))
+        # model-level validators already name their fields
+        return msg if not loc or msg.startswith(loc.split("[")[0]) else f"{loc} {msg}"
+    template = _MESSAGES.get(kind)
+    if template is None:
+        text = e["msg"][0].lower() + e["msg"][1:]
+    else:
+        try:
+            text = template.format(**ctx)
+        except (KeyError, IndexError):
+            text = template
+    if kind == "extra_forbidden":
+        return f"{loc} {text} (check the spelling; `cadel config init` writes every key)"
+    if kind == "missing":
+        return f"{loc} {text}"
+    value = e.get("input")
+    return f"{loc} {text}, got {_show(value)}"
+
+
+def _format_loc(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("function-after", "function-before") or str(part).startswith("function"):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, float) and math.isfinite(value):
+        return repr(value)
+    if isinstance(value, str):
+        return repr(value)
+    return str(value)
+
+
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, Mapping) and v:
+            yield from _flatten(v, key)
+        elif isinstance(v, list) and v and all(isinstance(x, Mapping) for x in v):
+            for i, x in enumerate(v):
+                yield from _flatten(x, f"{key}[{i}]")
+        else:
+            yield key, copy.deepcopy(v)

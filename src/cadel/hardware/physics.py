@@ -1,0 +1,103 @@
+"""Adapter from the emulated servos to the one physical model, :mod:`cadel.model`.
+
+The emulator never integrates motor equations itself: it holds a
+:class:`cadel.model.plant.NonlinearPlant` (coupled through the forearm, or independent
+unloaded motors) and converts between the plant's frame and each servo's:
+
+* the plant's angles are output-shaft angles, winding positive (flexion);
+* a servo's own CCW-positive angle is ``mount_sign * theta`` (+1 normal, -1 mirrored);
+* a servo's CCW-frame voltage ``v`` is applied to the plant as ``mount_sign * v``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cadel.errors import ConfigError
+from cadel.model import DeviceModel
+from cadel.model.plant import NonlinearPlant
+
+
+@dataclass(frozen=True)
+class MotorState:
+    """One plant step's signals, servo CCW frame, shape ``(n_motors,)`` each."""
+
+    angle_rad: NDArray[np.float64]
+    speed_rad_s: NDArray[np.float64]
+    current_a: NDArray[np.float64]
+    torque_nm: NDArray[np.float64]
+
+
+class PlantPhysics:
+    """The motors of one emulator, stepped as one batch by :class:`NonlinearPlant`.
+
+    Parameters
+    ----------
+    model : DeviceModel
+        Physical parameters (``cadel.model.default_device_model()`` by default in the
+        emulator).
+    n_motors : int
+        Number of servos.
+    coupled : bool
+        True: the motors wind cables on one forearm (needs ``n_motors`` equal to the
+        model's); False: independent unloaded motors on a bench.
+    mount_signs : sequence of int
+        +1 or -1 per motor.
+    elbow_angle_rad : float or None
+        Initial elbow angle of the coupled plant (None: the model's zero angle).
+    """
+
+    def __init__(self, model: DeviceModel, n_motors: int, *, coupled: bool,
+                 mount_signs: Sequence[int], elbow_angle_rad: float | None = None) -> None:
+        if len(mount_signs) != n_motors or any(s not in (1, -1) for s in mount_signs):
+            raise ConfigError(
+                f"mount_signs must hold {n_motors} values of +1 or -1, got {list(mount_signs)}"
+            )
+        if coupled and n_motors != model.n_motors:
+            raise ConfigError(
+                f"a coupled emulator needs {model.n_motors} servos (the model's n_motors), "
+                f"got {n_motors}"
+            )
+        self.model = model
+        self.coupled = coupled
+        self.n_motors = n_motors
+        self.signs = np.asarray(mount_signs, dtype=float)
+        self.plant = NonlinearPlant(model, coupled=coupled, n_motors=n_motors)
+        self.x = self.plant.initial_state(batch=1, elbow_angle_rad=elbow_angle_rad) if coupled \
+            else self.plant.initial_state(batch=1)
+        self._u = np.zeros((1, n_motors))
+        self._out = self.plant.outputs(self.x, self._u)
+
+    def step(self, voltage_ccw_v: Sequence[float], dt_s: float) -> None:
+        """Advance by ``dt_s`` with each servo's CCW-frame armature voltage held."""
+        self._u = (np.asarray(voltage_ccw_v, dtype=float) * self.signs)[None, :]
+        self.x = self.plant.step(self.x, self._u, dt_s)
+        self._out = self.plant.outputs(self.x, self._u)
+
+    def state(self) -> MotorState:
+        """Present signals in each servo's CCW frame."""
+        o, s = self._out, self.signs
+        return MotorState(
+            angle_rad=o.motor_angle_rad[0] * s,
+            speed_rad_s=o.motor_speed_rad_s[0] * s,
+            current_a=o.current_a[0] * s,
+            torque_nm=o.motor_torque_nm[0] * s,
+        )
+
+    @property
+    def elbow_angle_rad(self) -> float:
+        """Elbow angle of the coupled plant [rad] (NaN uncoupled)."""
+        return float(self._out.elbow_angle_rad[0])
+
+    @property
+    def cable_tension_n(self) -> NDArray[np.float64]:
+        """Tension of each cable [N] (zeros uncoupled)."""
+        return self._out.cable_tension_n[0].copy()
+
+    def stall_torque_nm(self, supply_voltage_v: float) -> float:
+        """Stall torque of one motor at a supply voltage [N*m] (Present Load full scale)."""
+        return float(self.model.motor.stall_torque_nm(supply_voltage_v * self.model.driver.gain))

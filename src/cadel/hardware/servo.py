@@ -1,0 +1,563 @@
+"""One emulated XL430-W250-T: its control table and the firmware behind it.
+
+:class:`EmulatedServo` owns the register bytes and everything the firmware computes
+from them (profile generator, position PID with feed-forward, velocity PI, PWM limit,
+hardware-error latch, bus watchdog, thermal state).  It does no I/O and no physics: the
+emulator (:mod:`cadel.hardware.emulator`) calls :meth:`EmulatedServo.control` once per
+control period to get the armature voltage, steps the shared plant
+(:mod:`cadel.hardware.physics`, i.e. :mod:`cadel.model`), and hands the measured motor
+state back with :meth:`EmulatedServo.sense`.
+
+Assumptions where the e-manual is silent (fact sheet "Items I could not verify"):
+
+* Control period 1 ms (:data:`CONTROL_PERIOD_S`); the gains' "constant includes the
+  sampling time" is taken to mean the laws below are evaluated per 1 ms tick.
+* Position modes (3, 4)::
+
+      e   = Position Trajectory - Present Position                [tick]
+      PWM = KPP e + KPI sum(e) + KPD (e - e_prev)
+            + KFF1st v_des + KFF2nd a_des                         [PWM counts]
+
+  with ``v_des`` in tick/ms and ``a_des`` in tick/ms^2 from the profile generator,
+  KPP = KPP(TBL)/128 etc. (:mod:`cadel.hardware.xl430`), and the integrator clamped so
+  that ``KPI sum(e)`` stays within the PWM limit (the anti-windup Ka is not published).
+* Velocity mode (1): ``PWM = KVP e_v + KVI sum(e_v)`` with ``e_v`` in velocity units
+  (0.229 rpm) against the velocity trajectory; the same anti-windup clamp.
+* The output is limited by Goal PWM, itself within PWM Limit, then applied as
+  ``duty * supply voltage`` (the H-bridge).  With torque off the armature is driven at
+  0 V (the plant has no open-circuit state, so a free servo is braked by its back-emf).
+* Present Load (XL430 has no current sensor): ``1000 * motor torque / stall torque at
+  the present supply``, in the servo's positive direction (positive = CCW load, negated
+  in reverse mode like position, velocity and PWM).
+* Temperature: first-order thermal model ``C dT/dt = i^2 R - (T - T_amb)/R_th``
+  (:class:`ThermalParams`).
+* Overload: ``|Present Load| >= 950`` for 1 s continuously (the firmware's threshold and
+  time are not published).
+* Errors latch in Hardware Error Status whatever the Shutdown mask; only masked ones
+  turn the torque off.  The alert bit is set while any bit is latched.  Only a reboot
+  clears them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from cadel.hardware import profile as prof
+from cadel.hardware import xl430
+from cadel.hardware.protocol import ALERT_BIT, ErrorCode
+from cadel.hardware.xl430 import HardwareErrorBit, MovingStatusBit, OperatingMode
+from cadel import units
+
+#: Control period of the emulated firmware [s] (assumption, not published).
+CONTROL_PERIOD_S = 0.001
+#: Present Load magnitude that counts as overload [0.1 %].
+OVERLOAD_LOAD = 950
+#: Time the overload must persist before the error latches [s].
+OVERLOAD_TIME_S = 1.0
+#: Following error [tick] above which Moving Status bit 3 is set.
+FOLLOWING_ERROR_TICKS = 256
+#: In-position window [tick] for Moving Status bit 0.
+IN_POSITION_TICKS = 4
+
+
+@dataclass(frozen=True)
+class ThermalParams:
+    """First-order thermal model of one servo.
+
+    Parameters
+    ----------
+    ambient_c : float
+        Ambient temperature [degC].
+    resistance_k_per_w : float
+        Winding-to-ambient thermal resistance [K/W].
+    capacitance_j_per_k : float
+        Heat capacity of motor and case [J/K].
+
+    With the defaults a stalled XL430 (about 1.4 A through 8.6 ohm, 17 W) heats by about
+    1.7 K/s and reaches the 72 degC limit in well under a minute, while 0.3 A continuous
+    settles about 15 K above ambient (plausible values, not published by ROBOTIS).
+    """
+
+    ambient_c: float = 25.0
+    resistance_k_per_w: float = 20.0
+    capacitance_j_per_k: float = 10.0
+
+
+@dataclass
+class MotorReading:
+    """Measured state of one motor in the servo's CCW-positive frame (SI)."""
+
+    angle_rad: float = 0.0
+    speed_rad_s: float = 0.0
+    current_a: float = 0.0
+    torque_nm: float = 0.0
+
+
+@dataclass
+class _Firmware:
+    """Internal firmware state that is not in the control table."""
+
+    profile: prof.Profile = field(default_factory=lambda: prof.Profile((), 0.0, 0))
+    vprofile: prof.Profile = field(default_factory=lambda: prof.Profile((), 0.0, 0))
+    vprofile_goal: float = 0.0
+    integ: float = 0.0
+    e_prev: float = 0.0
+    overload_s: float = 0.0
+    last_rx_s: float = 0.0
+    turn_offset_ticks: float = 0.0
+    registered: tuple[int, bytes] | None = None
+    rebooting_until_s: float = -1.0
+
+
+class EmulatedServo:
+    """Control table and firmware of one XL430-W250-T.
+
+    Parameters
+    ----------
+    dxl_id : int
+        Initial ID (0..252).
+    initial_position : int
+        Present Position at power-up [tick] (absolute encoder reading, 0..4095).
+    baud_code : int
+        Initial Baud Rate(8) value (0..7).
+    thermal : ThermalParams
+        Thermal model.
+
+    Notes
+    -----
+    All methods take the simulated time ``now_s`` explicitly; the emulator owns the clock.
+    """
+
+    def __init__(self, dxl_id: int = 1, initial_position: int = 2048, baud_code: int = 1,
+                 thermal: ThermalParams | None = None) -> None:
+        self.mem = bytearray(xl430.TABLE_SIZE)
+        self.thermal = thermal or ThermalParams()
+        self.temperature_c = self.thermal.ambient_c
+        self.supply_voltage_v = 12.0
+        self.stall_torque_nm = 1.5
+        self.resistance_ohm = 8.6
+        self.reading = MotorReading()
+        self.fw = _Firmware()
+        self.injected_errors = 0
+        self.pwm_out = 0.0
+        self._initial = (dxl_id, baud_code)
+        self._encoder_zero_rad = 0.0
+        self._load_defaults(keep_id=False, keep_baud=False)
+        self.set(xl430.ITEMS["id"], dxl_id)
+        self.set(xl430.ITEMS["baud_rate"], baud_code)
+        # the absolute encoder reads initial_position at angle 0 of the motor reading
+        self._encoder_zero_rad = -initial_position * units.RAD_PER_TICK
+        self._refresh_present()
+        self.set(xl430.ITEMS["goal_position"], self.get(xl430.ITEMS["present_position"]))
+        self._hold_here(0.0)
+
+    # ------------------------------------------------------------ raw table access
+    def get(self, it: xl430.ControlItem) -> int:
+        """Value of an item (signed items decoded as two's complement)."""
+        return int.from_bytes(self.mem[it.address:it.end], "little", signed=it.signed)
+
+    def set(self, it: xl430.ControlItem, value: int) -> None:
+        """Store a value without any checks (firmware-side write)."""
+        self.mem[it.address:it.end] = xl430.encode_value(int(value), it.size)
+
+    def __getitem__(self, name: str) -> int:
+        return self.get(xl430.ITEMS[name])
+
+    def __setitem__(self, name: str, value: int) -> None:
+        self.set(xl430.ITEMS[name], value)
+
+    @property
+    def id(self) -> int:
+        """Present ID."""
+        return self.mem[7]
+
+    @property
+    def torque_on(self) -> bool:
+        """Torque Enable(64) = 1."""
+        return self.mem[64] == 1
+
+    @property
+    def hardware_error(self) -> int:
+        """Hardware Error Status(70)."""
+        return self.mem[70]
+
+    @property
+    def alert(self) -> bool:
+        """True while a hardware error is latched (alert bit in every status packet)."""
+        return self.mem[70] != 0
+
+    def error_byte(self, code: int = ErrorCode.NONE) -> int:
+        """Status ERR byte for an error number, with the alert bit if needed."""
+        return code | (ALERT_BIT if self.alert else 0)
+
+    def return_delay_s(self) -> float:
+        """Return Delay Time [s]."""
+        return xl430.return_delay_s(self.mem[9])
+
+    def baud(self) -> int:
+        """Baud rate of Baud Rate(8) [bit/s]."""
+        return xl430.BAUD_RATES.get(self.mem[8], 57_600)
+
+    def rebooting(self, now_s: float) -> bool:
+        """True while the servo restarts after REBOOT (it does not listen)."""
+        return now_s < self.fw.rebooting_until_s
+
+    def _load_defaults(self, keep_id: bool, keep_baud: bool) -> None:
+        old_id, old_baud = self.mem[7], self.mem[8]
+        for it in xl430.CONTROL_TABLE:
+            if it.default is not None:
+                self.set(it, it.default)
+        if keep_id:
+            self.mem[7] = old_id
+        if keep_baud:
+            self.mem[8] = old_baud
+
+    # ------------------------------------------------------------ host read/write
+    def read(self, address: int, length: int) -> tuple[int, bytes]:
+        """Host READ: ``(error number, data)``.  Reserved bytes read as 0."""
+        if length <= 0 or address < 0 or address + length > xl430.TABLE_SIZE:
+            return ErrorCode.ACCESS, b""
+        out = bytearray(self.mem[address:address + length])
+        for k in range(length):  # indirect data reads the byte its address points at
+            a = address + k
+            it = xl430.owner(a)
+            if it is not None and it.name.startswith("indirect_data_"):
+                target = self.get(xl430.ITEMS[it.name.replace("data", "address")])
+                out[k] = self.mem[target] if 0 <= target < xl430.TABLE_SIZE else 0
+        return ErrorCode.NONE, bytes(out)
+
+    def check_write(self, address: int, data: bytes) -> int:
+        """Error number a host WRITE of ``data`` at ``address`` would get (0 = accepted)."""
+        length = len(data)
+        if length == 0 or address < 0 or address + length > xl430.TABLE_SIZE:
+            return ErrorCode.ACCESS
+        touched = list(xl430.items_in(address, length))
+        if not touched:
+            return ErrorCode.ACCESS
+        for it in touched:
+            if not it.writable:
+                return ErrorCode.ACCESS
+            if it.area is xl430.Area.EEPROM and self.torque_on:
+                return ErrorCode.ACCESS
+        for it in touched:
+            if it.address < address or it.end > address + length:
+                return ErrorCode.DATA_LENGTH
+        for it in touched:
+            raw = data[it.address - address:it.end - address]
+            code = self._check_value(it, xl430.decode_value(raw, it.signed))
+            if code:
+                return code
+        return ErrorCode.NONE
+
+    def _check_value(self, it: xl430.ControlItem, value: int) -> int:
+        name = it.name
+        if it.minimum is not None and not it.minimum <= value <= it.maximum:  # type: ignore[operator]
+            return ErrorCode.DATA_RANGE
+        if name == "operating_mode" and value not in set(OperatingMode):
+            return ErrorCode.DATA_RANGE
+        if name == "secondary_id" and 252 < value < 255:
+            return ErrorCode.DATA_RANGE
+        if name in ("goal_pwm", "goal_velocity", "goal_position") and self.mem[98] == 0xFF:
+            return ErrorCode.DATA_RANGE  # bus watchdog tripped: goals are locked
+        if name == "profile_acceleration" and self.mem[10] & 0x04 and value > 32737:
+            return ErrorCode.DATA_RANGE
+        if name == "profile_velocity" and self.mem[10] & 0x04 and value > 32737:
+            return ErrorCode.DATA_RANGE
+        if name == "goal_pwm":
+            lim = self["pwm_limit"]
+            if not -lim <= value <= lim:
+                return ErrorCode.DATA_LIMIT
+        if name == "goal_velocity":
+            lim = self["velocity_limit"]
+            if not -lim <= value <= lim:
+                return ErrorCode.DATA_LIMIT
+        if name == "goal_position":
+            if self.mem[11] == OperatingMode.POSITION:
+                if not self["min_position_limit"] <= value <= self["max_position_limit"]:
+                    return ErrorCode.DATA_LIMIT
+            elif not -1_048_575 <= value <= 1_048_575:
+                return ErrorCode.DATA_RANGE
+        return ErrorCode.NONE
+
+    def write(self, address: int, data: bytes, now_s: float) -> int:
+        """Host WRITE: check, store, apply side effects; return the error number."""
+        code = self.check_write(address, data)
+        if code:
+            return code
+        self.apply_write(address, data, now_s)
+        return ErrorCode.NONE
+
+    def apply_write(self, address: int, data: bytes, now_s: float) -> None:
+        """Store an already checked write and run the firmware's reaction to it."""
+        before = {it.name: self.get(it) for it in xl430.items_in(address, len(data))}
+        for k, b in enumerate(data):
+            a = address + k
+            it = xl430.owner(a)
+            if it is not None and it.name.startswith("indirect_data_"):
+                target = self.get(xl430.ITEMS[it.name.replace("data", "address")])
+                if 64 <= target < xl430.TABLE_SIZE:
+                    self.mem[target] = b
+            self.mem[a] = b
+        for name, old in before.items():
+            self._on_written(name, old, now_s)
+
+    def _on_written(self, name: str, old: int, now_s: float) -> None:
+        new = self[name]
+        if name == "torque_enable":
+            if new and self.hardware_error & self.mem[63]:
+                self["torque_enable"] = 0  # only a reboot brings torque back
+                return
+            if new != old:
+                self._fold_turns()
+                self._hold_here(now_s)
+        elif name == "operating_mode" and new != old:
+            self._on_mode_change(now_s)
+        elif name == "goal_position":
+            self._maybe_torque_on_by_goal(now_s)
+            self._start_position_profile(now_s)
+        elif name == "goal_velocity":
+            self._maybe_torque_on_by_goal(now_s)
+            self._start_velocity_ramp(now_s)
+        elif name == "goal_pwm":
+            self._maybe_torque_on_by_goal(now_s)
+        elif name == "bus_watchdog":
+            self.fw.last_rx_s = now_s
+        elif name == "drive_mode" and (new ^ old) & 0x01:
+            self._refresh_present()
+            self._hold_here(now_s)
+
+    def _maybe_torque_on_by_goal(self, now_s: float) -> None:
+        if self.mem[10] & xl430.DriveModeBit.TORQUE_ON_BY_GOAL_UPDATE and not self.torque_on \
+                and not self.hardware_error & self.mem[63]:
+            self["torque_enable"] = 1
+
+    def _on_mode_change(self, now_s: float) -> None:
+        # EM-INC x/operating_mode_xl: gains back to defaults, profiles 0, Goal PWM = limit.
+        for name in ("velocity_i_gain", "velocity_p_gain", "position_d_gain", "position_i_gain",
+                     "position_p_gain", "feedforward_2nd_gain", "feedforward_1st_gain"):
+            self[name] = xl430.ITEMS[name].default  # type: ignore[assignment]
+        self["profile_velocity"] = 0
+        self["profile_acceleration"] = 0
+        self["goal_pwm"] = self["pwm_limit"]
+        self["goal_velocity"] = 0
+        self._fold_turns()
+        self._hold_here(now_s)
+
+    # --------------------------------------------------------- positions and frames
+    @property
+    def _dir(self) -> int:
+        return -1 if self.mem[10] & xl430.DriveModeBit.REVERSE else 1
+
+    def _actual_ticks(self) -> float:
+        """Continuous CCW encoder count [tick], multi-turn, before homing and reverse."""
+        return (self.reading.angle_rad - self._encoder_zero_rad) / units.RAD_PER_TICK \
+            - self.fw.turn_offset_ticks
+
+    def _present_ticks_f(self) -> float:
+        return self._dir * self._actual_ticks() + self["homing_offset"]
+
+    def _fold_turns(self) -> None:
+        """Reset the multi-turn count (Present Position back within one turn)."""
+        raw = self._actual_ticks()
+        self.fw.turn_offset_ticks += math.floor(raw / units.TICKS_PER_REV) * units.TICKS_PER_REV
+        self._refresh_present()
+
+    def _hold_here(self, now_s: float) -> None:
+        """Trajectory = present position at rest; reset the integrators."""
+        p = float(self["present_position"])
+        self.fw.profile = prof.Profile((), p, 0)
+        self.fw.vprofile = prof.Profile((), 0.0, 0)
+        self.fw.vprofile_goal = 0.0
+        self.fw.integ = 0.0
+        self.fw.e_prev = 0.0
+        self["position_trajectory"] = int(p)
+        self["velocity_trajectory"] = 0
+
+    def _trajectory_state(self, now_ms: float) -> tuple[float, float]:
+        p, v, _ = self.fw.profile.at(now_ms)
+        return p, v
+
+    def _start_position_profile(self, now_s: float) -> None:
+        now_ms = now_s * 1e3
+        p0, v0 = self._trajectory_state(now_ms)
+        if not self.fw.profile.ongoing(now_ms):
+            p0, v0 = float(self["position_trajectory"]), 0.0
+        goal = float(self["goal_position"])
+        time_based = bool(self.mem[10] & xl430.DriveModeBit.TIME_BASED_PROFILE)
+        pv = self["profile_velocity"]
+        if not time_based and pv:
+            pv = min(pv, self["velocity_limit"]) if self["velocity_limit"] else pv
+        v_max, a_max = prof.limits_from_registers(pv, self["profile_acceleration"],
+                                                  abs(goal - p0), time_based)
+        self.fw.profile = prof.plan(now_ms, p0, v0, goal, v_max, a_max)
+
+    def _start_velocity_ramp(self, now_s: float) -> None:
+        now_ms = now_s * 1e3
+        v0 = self._velocity_trajectory(now_ms)
+        goal = self["goal_velocity"] * units.RAD_S_PER_VELOCITY_UNIT / units.RAD_PER_TICK * 1e-3
+        time_based = bool(self.mem[10] & xl430.DriveModeBit.TIME_BASED_PROFILE)
+        a = prof.velocity_accel_limit(self["profile_acceleration"], goal, v0, time_based)
+        self.fw.vprofile = prof.plan_velocity(now_ms, v0, goal, a)
+        self.fw.vprofile_goal = goal
+
+    def _velocity_trajectory(self, now_ms: float) -> float:
+        vp = self.fw.vprofile
+        if vp.segments and now_ms < vp.end_ms:
+            return vp.segments[0].at(now_ms)[1]
+        return self.fw.vprofile_goal
+
+    # --------------------------------------------------------------- firmware loop
+    def sense(self, reading: MotorReading, supply_voltage_v: float, now_s: float,
+              dt_s: float) -> None:
+        """Take the measured motor state after a plant step and update the feedback items."""
+        self.reading = reading
+        self.supply_voltage_v = supply_voltage_v
+        th = self.thermal
+        heat_w = reading.current_a ** 2 * self.resistance_ohm
+        self.temperature_c += dt_s * (heat_w - (self.temperature_c - th.ambient_c)
+                                      / th.resistance_k_per_w) / th.capacitance_j_per_k
+        self._refresh_present()
+        self._check_errors(now_s, dt_s)
+
+    def _refresh_present(self) -> None:
+        d = self._dir
+        pos = self._present_ticks_f()
+        self["present_position"] = int(math.floor(pos + 0.5))
+        vel = d * self.reading.speed_rad_s / units.RAD_S_PER_VELOCITY_UNIT
+        self["present_velocity"] = int(round(vel))
+        self["present_pwm"] = int(round(self.pwm_out))
+        stall = self.stall_torque_nm if self.stall_torque_nm > 0 else 1.0
+        self["present_load"] = xl430.fraction_to_load(d * self.reading.torque_nm / stall)
+        self["present_input_voltage"] = xl430.v_to_voltage_units(self.supply_voltage_v)
+        self["present_temperature"] = xl430.c_to_temperature_units(self.temperature_c)
+
+    def _check_errors(self, now_s: float, dt_s: float) -> None:
+        bits = self.injected_errors
+        v = self["present_input_voltage"]
+        if not self["min_voltage_limit"] <= v <= self["max_voltage_limit"]:
+            bits |= HardwareErrorBit.INPUT_VOLTAGE
+        if self["present_temperature"] > self["temperature_limit"]:
+            bits |= HardwareErrorBit.OVERHEATING
+        if abs(self["present_load"]) >= OVERLOAD_LOAD and self.torque_on:
+            self.fw.overload_s += dt_s
+        else:
+            self.fw.overload_s = 0.0
+        if self.fw.overload_s >= OVERLOAD_TIME_S:
+            bits |= HardwareErrorBit.OVERLOAD
+        if bits:
+            self.mem[70] |= int(bits) & 0xFF
+        if self.mem[70] & self.mem[63] and self.torque_on:
+            self["torque_enable"] = 0
+            self._hold_here(now_s)
+
+    def watchdog(self, now_s: float) -> None:
+        """Trip the bus watchdog if no instruction arrived within its time."""
+        wd = self.mem[98]
+        if wd in (0, 0xFF) or not self.torque_on:
+            return
+        if now_s - self.fw.last_rx_s > xl430.watchdog_s(wd):
+            self.mem[98] = 0xFF  # reads -1
+            self["profile_velocity"] = 0
+            self["profile_acceleration"] = 0
+            self["goal_velocity"] = 0
+            self["goal_pwm"] = 0
+            self._hold_here(now_s)
+
+    def heard(self, now_s: float) -> None:
+        """An instruction packet for this servo arrived (feeds the watchdog)."""
+        self.fw.last_rx_s = now_s
+
+    def control(self, now_s: float) -> float:
+        """Run one control period; return the armature voltage in the CCW frame [V]."""
+        now_ms = now_s * 1e3
+        mode = self.mem[11]
+        d = self._dir
+        pwm_cap = min(abs(self["goal_pwm"]), self["pwm_limit"])
+        moving_status = 0
+        pos = float(self["present_position"])
+        if not self.torque_on:
+            pwm = 0.0
+            self._hold_here(now_s)
+        elif mode == OperatingMode.PWM:
+            pwm = float(self["goal_pwm"])
+            pwm_cap = self["pwm_limit"]
+        elif mode == OperatingMode.VELOCITY:
+            v_des = self._velocity_trajectory(now_ms)  # tick/ms
+            v_units = v_des * units.RAD_PER_TICK * 1e3 / units.RAD_S_PER_VELOCITY_UNIT
+            self["velocity_trajectory"] = int(round(v_units))
+            e_v = v_units - self["present_velocity"]
+            kvp = xl430.gain_from_table("velocity_p_gain", self["velocity_p_gain"])
+            kvi = xl430.gain_from_table("velocity_i_gain", self["velocity_i_gain"])
+            self.fw.integ = self._clamp_integ(self.fw.integ + e_v, kvi, pwm_cap)
+            pwm = kvp * e_v + kvi * self.fw.integ
+            if self.fw.vprofile.segments and now_ms < self.fw.vprofile.end_ms:
+                moving_status |= MovingStatusBit.PROFILE_ONGOING | MovingStatusBit.PROFILE_TRAPEZOIDAL
+        else:
+            p_des, v_des, a_des = self.fw.profile.at(now_ms)
+            self["position_trajectory"] = int(round(p_des))
+            ongoing = self.fw.profile.ongoing(now_ms)
+            self["velocity_trajectory"] = int(round(
+                v_des * units.RAD_PER_TICK * 1e3 / units.RAD_S_PER_VELOCITY_UNIT)) if ongoing else 0
+            e = p_des - pos
+            kpp = xl430.gain_from_table("position_p_gain", self["position_p_gain"])
+            kpi = xl430.gain_from_table("position_i_gain", self["position_i_gain"])
+            kpd = xl430.gain_from_table("position_d_gain", self["position_d_gain"])
+            kff1 = xl430.gain_from_table("feedforward_1st_gain", self["feedforward_1st_gain"])
+            kff2 = xl430.gain_from_table("feedforward_2nd_gain", self["feedforward_2nd_gain"])
+            self.fw.integ = self._clamp_integ(self.fw.integ + e, kpi, pwm_cap)
+            pwm = (kpp * e + kpi * self.fw.integ + kpd * (e - self.fw.e_prev)
+                   + kff1 * v_des + kff2 * a_des)
+            self.fw.e_prev = e
+            if ongoing:
+                moving_status |= MovingStatusBit.PROFILE_ONGOING | self.fw.profile.kind
+            elif abs(self["goal_position"] - pos) <= IN_POSITION_TICKS:
+                moving_status |= MovingStatusBit.IN_POSITION
+            if abs(e) > FOLLOWING_ERROR_TICKS:
+                moving_status |= MovingStatusBit.FOLLOWING_ERROR
+        pwm = max(-pwm_cap, min(pwm_cap, pwm))
+        self.pwm_out = pwm
+        self["present_pwm"] = int(round(pwm))
+        moving = abs(self["present_velocity"]) > self["moving_threshold"] or bool(
+            moving_status & MovingStatusBit.PROFILE_ONGOING)
+        self.mem[122] = int(moving)
+        self.mem[123] = int(moving_status)
+        self["realtime_tick"] = int(now_ms) % 32768
+        return d * pwm / units.PWM_FULL_SCALE * self.supply_voltage_v
+
+    @staticmethod
+    def _clamp_integ(integ: float, ki: float, cap: float) -> float:
+        if ki <= 0:
+            return 0.0
+        lim = cap / ki
+        return max(-lim, min(lim, integ))
+
+    # ------------------------------------------------------------------ lifecycle
+    def reboot(self, now_s: float, downtime_s: float) -> None:
+        """REBOOT: RAM back to defaults, errors cleared, EEPROM kept."""
+        eeprom = bytes(self.mem[:64])
+        self._load_defaults(keep_id=True, keep_baud=True)
+        self.mem[:64] = eeprom
+        self.injected_errors = 0
+        self.fw = _Firmware(rebooting_until_s=now_s + downtime_s, last_rx_s=now_s)
+        self.pwm_out = 0.0
+        self._refresh_present()
+        self["goal_position"] = self["present_position"]
+        self._hold_here(now_s)
+
+    def factory_reset(self, option: int, now_s: float) -> None:
+        """FACTORY RESET: 0xFF all, 0x01 all but ID, 0x02 all but ID and baud rate."""
+        self._load_defaults(keep_id=option in (0x01, 0x02), keep_baud=option == 0x02)
+        self.fw = _Firmware(last_rx_s=now_s, turn_offset_ticks=self.fw.turn_offset_ticks)
+        self.injected_errors = 0
+        self._refresh_present()
+        self["goal_position"] = self["present_position"]
+        self._hold_here(now_s)
+
+    def clear_multi_turn(self, now_s: float) -> int:
+        """CLEAR: fold Present Position into one turn; Result Fail while moving."""
+        if self.mem[122]:
+            return ErrorCode.RESULT_FAIL
+        self._fold_turns()
+        self._hold_here(now_s)
+        return ErrorCode.NONE

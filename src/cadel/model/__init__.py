@@ -1,0 +1,36 @@
+"""The physical model of the device: one implementation used by design, simulation and emulation.
+
+>>> from cadel.model import default_device_model
+>>> model = default_device_model()
+>>> round(model.motor.torque_constant_nm_per_a, 3)
+1.071
+"""
+
+from __future__ import annotations
+
+from cadel.model.geometry import CableGeometry
+from cadel.model.linear import LinearPlant, motor_plant
+from cadel.model.load import ForearmLoad
+from cadel.model.motor import DriverParams, MotorParams
+from cadel.model.plant import DeviceModel, NonlinearPlant, PlantOutputs
+
+
+def default_device_model() -> DeviceModel:
+    """The device model of the built-in default scenario."""
+    from cadel.config import load_scenario
+
+    return DeviceModel.from_scenario(load_scenario())
+
+
+__all__ = [
+    "CableGeometry",
+    "DeviceModel",
+    "DriverParams",
+    "ForearmLoad",
+    "LinearPlant",
+    "MotorParams",
+    "NonlinearPlant",
+    "PlantOutputs",
+    "default_device_model",
+    "motor_plant",
+]

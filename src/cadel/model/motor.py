@@ -1,0 +1,188 @@
+"""Motor driver and geared DC motor, in the output-shaft frame.
+
+One frame (errata 1): every constant here refers to the *output shaft* of the gearbox.
+The datasheet's stall torque and no-load speed are output-shaft values, so thesis
+eqs 4.3-4.7 give output-shaft constants directly; the rotor inertia is reflected with
+``N^2``.  The corrected model (errata 2, 3)::
+
+    L_a di/dt = u_drv - R_a i - k_e omega                  (eqs 2.15-2.17, errata 3)
+    I omega'  = k_t i - F_m omega - C_r                    (eq. 2.13, errata 1)
+    T_drv u_drv' + u_drv = k_drv u                         (eq. 2.12)
+
+With ``L_a = 0``: ``omega' = -omega/T_m + (k_m/T_m) u - C_r/I`` with
+``T_m = R_a I / (R_a F_m + k_t k_e)`` and ``k_m = k_drv k_t / (R_a F_m + k_t k_e)``
+[rad/(V s)] (eq. 2.18 corrected by errata 2: the printed form is dimensionally wrong
+and counts the gear ratio twice).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from cadel.errors import ConfigError
+
+
+def _positive(name: str, value: float, *, allow_zero: bool = False) -> None:
+    ok = math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
+    if not ok:
+        rel = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{name} must be a finite number {rel}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """Motor driver, the first-order lag ``k_drv / (T_drv s + 1)`` of thesis eq. 2.12.
+
+    Parameters
+    ----------
+    gain : float
+        ``k_drv`` [V/V].
+    time_constant_s : float
+        ``T_drv`` [s]; 0 means an ideal driver (no lag state).
+    """
+
+    gain: float = 1.0
+    time_constant_s: float = 0.0005
+
+    def __post_init__(self) -> None:
+        _positive("driver.gain", self.gain)
+        _positive("driver.time_constant_s", self.time_constant_s, allow_zero=True)
+
+    @classmethod
+    def from_components(
+        cls, r1_ohm: float, r2_ohm: float, r3_ohm: float, r4_ohm: float, c1_f: float
+    ) -> DriverParams:
+        """The driver of thesis Fig. 2.4 from its components (eqs 2.9 and 2.10)."""
+        for n, v in (("r1_ohm", r1_ohm), ("r2_ohm", r2_ohm), ("r4_ohm", r4_ohm), ("c1_f", c1_f)):
+            _positive(f"driver.{n}", v)
+        _positive("driver.r3_ohm", r3_ohm, allow_zero=True)
+        gain = (1.0 + r3_ohm / r4_ohm) * r2_ohm / (r1_ohm + r2_ohm)
+        return cls(gain=gain, time_constant_s=r1_ohm * r2_ohm * c1_f / (r1_ohm + r2_ohm))
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """Geared DC motor, output-shaft frame (errata 1).
+
+    Parameters
+    ----------
+    torque_constant_nm_per_a : float
+        ``k_t`` [N*m/A].
+    back_emf_v_s_per_rad : float
+        ``k_e`` [V*s/rad]; equal to ``k_t`` in SI for a DC motor.
+    resistance_ohm : float
+        ``R_a`` [ohm].
+    friction_nm_s_per_rad : float
+        Viscous friction ``F_m`` [N*m*s/rad].
+    inertia_kg_m2 : float
+        Inertia at the output shaft, ``N^2 J_rotor`` plus pulley [kg*m^2].
+    inductance_h : float
+        ``L_a`` [H]; 0 = not modelled.
+    gear_ratio : float
+        ``N`` (for reporting and rotor-side conversion).
+    """
+
+    torque_constant_nm_per_a: float
+    back_emf_v_s_per_rad: float
+    resistance_ohm: float
+    friction_nm_s_per_rad: float
+    inertia_kg_m2: float
+    inductance_h: float = 0.0
+    gear_ratio: float = 258.5
+
+    def __post_init__(self) -> None:
+        _positive("motor.torque_constant_nm_per_a", self.torque_constant_nm_per_a)
+        _positive("motor.back_emf_v_s_per_rad", self.back_emf_v_s_per_rad)
+        _positive("motor.resistance_ohm", self.resistance_ohm)
+        _positive("motor.friction_nm_s_per_rad", self.friction_nm_s_per_rad, allow_zero=True)
+        _positive("motor.inertia_kg_m2", self.inertia_kg_m2)
+        _positive("motor.armature_inductance_h", self.inductance_h, allow_zero=True)
+        _positive("gearbox.ratio", self.gear_ratio)
+
+    @classmethod
+    def from_datasheet(
+        cls,
+        *,
+        stall_torque_nm: float,
+        stall_current_a: float,
+        no_load_speed_rad_s: float,
+        voltage_v: float,
+        rotor_inertia_kg_m2: float,
+        gear_ratio: float,
+        extra_inertia_kg_m2: float = 0.0,
+        inductance_h: float = 0.0,
+    ) -> MotorParams:
+        """Estimate the constants from datasheet values, thesis section 4.1 (eqs 4.2-4.7).
+
+        ``k_t = C_s / i_s`` (4.3); ``R_a = V k_t / C_s`` (4.4); ``k_e = k_t``;
+        ``E = k_e w0`` (4.5); ``i_0 = (V - E) / R_a`` (4.6); ``F_m = k_t i_0 / w0`` (4.7).
+        All output-shaft values (errata 1).  For the XL430-W250-T at 12 V this gives
+        ``k_t = 1.071 N*m/A``, ``R_a = 8.571 ohm``, ``i_0 = 0.60 A``, ``F_m = 0.101 N*m*s/rad``.
+
+        Raises
+        ------
+        ConfigError
+            If the data are inconsistent (no-load speed above ``V/k_e``).
+        """
+        _positive("motor.stall_torque_nm", stall_torque_nm)
+        _positive("motor.stall_current_a", stall_current_a)
+        _positive("motor.no_load_speed", no_load_speed_rad_s)
+        _positive("motor.datasheet_voltage_v", voltage_v)
+        _positive("motor.rotor_inertia_kg_m2", rotor_inertia_kg_m2)
+        _positive("gearbox.ratio", gear_ratio)
+        kt = stall_torque_nm / stall_current_a
+        ra = voltage_v * kt / stall_torque_nm
+        emf = kt * no_load_speed_rad_s
+        i0 = (voltage_v - emf) / ra
+        if i0 <= 0:
+            raise ConfigError(
+                f"motor datasheet values are inconsistent: the no-load speed "
+                f"{no_load_speed_rad_s:.4g} rad/s needs a back-emf {emf:.4g} V above the "
+                f"supply {voltage_v:.4g} V"
+            )
+        fm = kt * i0 / no_load_speed_rad_s
+        return cls(
+            torque_constant_nm_per_a=kt,
+            back_emf_v_s_per_rad=kt,
+            resistance_ohm=ra,
+            friction_nm_s_per_rad=fm,
+            inertia_kg_m2=gear_ratio**2 * rotor_inertia_kg_m2 + extra_inertia_kg_m2,
+            inductance_h=inductance_h,
+            gear_ratio=gear_ratio,
+        )
+
+    # -- derived quantities ------------------------------------------------------------
+    @property
+    def damping_nm_s_per_rad(self) -> float:
+        """Total damping with the electrical loop closed, ``F_m + k_t k_e / R_a``."""
+        return self.friction_nm_s_per_rad + (
+            self.torque_constant_nm_per_a * self.back_emf_v_s_per_rad / self.resistance_ohm
+        )
+
+    def gain_rad_per_v_s(self, driver: DriverParams | None = None) -> float:
+        """``k_m = k_drv k_t / (R_a F_m + k_t k_e)`` [rad/(V*s)] (errata 2)."""
+        kdrv = 1.0 if driver is None else driver.gain
+        return kdrv * self.torque_constant_nm_per_a / (self.resistance_ohm * self.damping_nm_s_per_rad)
+
+    def time_constant_s(self, inertia_kg_m2: float | None = None) -> float:
+        """``T_m = R_a I / (R_a F_m + k_t k_e)`` [s] (errata 2), for the given total inertia."""
+        inertia = self.inertia_kg_m2 if inertia_kg_m2 is None else inertia_kg_m2
+        return inertia / self.damping_nm_s_per_rad
+
+    def no_load_speed_rad_s(self, voltage_v: float) -> float:
+        """Steady speed with no load at an armature voltage [rad/s]."""
+        return self.gain_rad_per_v_s() * voltage_v
+
+    def stall_torque_nm(self, voltage_v: float) -> float:
+        """Torque at zero speed at an armature voltage [N*m]."""
+        return self.torque_constant_nm_per_a * voltage_v / self.resistance_ohm
+
+    def no_load_current_a(self, voltage_v: float) -> float:
+        """Armature current at the no-load speed [A]."""
+        w = self.no_load_speed_rad_s(voltage_v)
+        return (voltage_v - self.back_emf_v_s_per_rad * w) / self.resistance_ohm
+
+    def with_(self, **changes: float) -> MotorParams:
+        """A copy with some parameters changed (validated)."""
+        return replace(self, **changes)

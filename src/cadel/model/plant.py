@@ -1,0 +1,757 @@
+"""The device model and its nonlinear plant: one implementation of the physics.
+
+:class:`DeviceModel` gathers the parameters (geometry, motor, driver, load) and gives
+the static relations (load torque on each motor, cable tension, required torque and
+voltage for a planned motion) and the linearised plant for design.
+:class:`NonlinearPlant` integrates the same equations for the simulator and the
+emulator.
+
+Mechanics (errata 5, virtual work).  With taut, inextensible cables the forearm and the
+motors move together: ``theta = theta(alpha)`` (same for both cables of the symmetric
+device), ``theta' = J alpha'`` with ``J = dtheta/dalpha = -l'(alpha)/R > 0``.  The arm
+equation ``I_e alpha'' + b alpha' + tau_g(alpha) = R J sum_i T_i`` and the motor equations
+``I_m theta'' = k_t i_i - F_m theta' - R T_i`` give, for the shared degree of freedom::
+
+    (n I_m + I_e/J^2) theta'' = sum_i (k_t i_i) - n F_m theta' - b theta'/J^2
+                                 - tau_g/J + I_e J_alpha theta'^2 / J^4
+
+so each of the ``n`` motors carries ``tau_g/(n J) = m g l_c l R / (n L M)`` of gravity (thesis
+geometry), largest at full extension (errata 5), and the tension of cable ``i`` is
+``T_i = (k_t i_i - F_m theta' - I_m theta'') / R``.  A tension below the pretension means
+the real cable would go slack: it is reported, not simulated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from cadel.errors import ConfigError
+from cadel.model.geometry import CableGeometry
+from cadel.model.linear import LinearPlant
+from cadel.model.load import ForearmLoad
+from cadel.model.motor import DriverParams, MotorParams
+from cadel.units import deg_to_rad, rpm_to_rad_s
+
+if TYPE_CHECKING:
+    from cadel.config import Scenario
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class DeviceModel:
+    """All physical parameters of the device and patient, SI.
+
+    Parameters
+    ----------
+    geometry : CableGeometry
+        Cable geometry shared by the (symmetric) cables.
+    motor : MotorParams
+        Each servo's motor, output-shaft frame, pulley inertia included.
+    driver : DriverParams
+        Each servo's driver lag.
+    load : ForearmLoad
+        The patient's forearm + hand.
+    n_motors : int
+        Number of motors (cables) sharing the load.
+    supply_voltage_v : float
+        Supply voltage, the saturation of the command [V].
+    pretension_n : float
+        Minimum cable tension [N]; below it a cable counts as slack.
+    mount_signs : tuple of int
+        +1 (normal) or -1 (mirrored) per motor: the servo's CCW angle is
+        ``mount_sign * theta``.
+    range_of_motion_rad : tuple of float
+        The patient's range of motion of the elbow angle [rad].
+    max_speed_rad_s, max_accel_rad_s2 : float
+        The patient's limits of elbow speed and acceleration.
+    """
+
+    geometry: CableGeometry
+    motor: MotorParams
+    driver: DriverParams
+    load: ForearmLoad
+    n_motors: int = 2
+    supply_voltage_v: float = 12.0
+    pretension_n: float = 2.0
+    mount_signs: tuple[int, ...] = (1, -1)
+    range_of_motion_rad: tuple[float, float] = (math.radians(-65), math.radians(65))
+    max_speed_rad_s: float = math.radians(60)
+    max_accel_rad_s2: float = math.radians(120)
+    coulomb_friction_nm: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.n_motors < 1:
+            raise ConfigError(f"device.n_motors must be >= 1, got {self.n_motors}")
+        if len(self.mount_signs) != self.n_motors:
+            raise ConfigError(
+                f"device.motor_mounting must list {self.n_motors} entries, got {len(self.mount_signs)}"
+            )
+        self.geometry.check_range(*self.range_of_motion_rad, what="patient's range of motion")
+
+    # -- construction ------------------------------------------------------------------
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> DeviceModel:
+        """Build the model from a validated scenario (edge units -> SI here, once)."""
+        dev, pat = scenario.device, scenario.patient
+        m = dev.motor
+        extra = dev.pulley.inertia_kg_m2
+        if m.estimate == "datasheet":
+            motor = MotorParams.from_datasheet(
+                stall_torque_nm=m.stall_torque_nm,
+                stall_current_a=m.stall_current_a,
+                no_load_speed_rad_s=float(rpm_to_rad_s(m.no_load_speed_rpm)),
+                voltage_v=m.datasheet_voltage_v,
+                rotor_inertia_kg_m2=m.rotor_inertia_kg_m2,
+                gear_ratio=dev.gearbox.ratio,
+                extra_inertia_kg_m2=extra,
+                inductance_h=m.armature_inductance_h,
+            )
+        else:
+            motor = MotorParams(
+                torque_constant_nm_per_a=m.torque_constant_nm_per_a,
+                back_emf_v_s_per_rad=m.torque_constant_nm_per_a,
+                resistance_ohm=m.resistance_ohm,
+                friction_nm_s_per_rad=m.friction_nm_s_per_rad,
+                inertia_kg_m2=dev.gearbox.ratio**2 * m.rotor_inertia_kg_m2 + extra,
+                inductance_h=m.armature_inductance_h,
+                gear_ratio=dev.gearbox.ratio,
+            )
+        cab = dev.cable
+        geometry = CableGeometry(
+            exit_point_m=(float(cab.exit_point_m[0]), float(cab.exit_point_m[1])),
+            anchor_distance_m=cab.anchor_distance_m,
+            anchor_offset_m=cab.anchor_offset_m,
+            pulley_radius_m=dev.pulley.radius_m,
+            zero_elbow_angle_rad=float(deg_to_rad(cab.zero_elbow_angle_deg)),
+        )
+        load = ForearmLoad(
+            mass_kg=pat.forearm_mass_kg,
+            com_distance_m=pat.com_distance_m,
+            gyration_radius_m=pat.gyration_radius_m,
+            joint_damping_nm_s_per_rad=pat.joint_damping_nm_s_per_rad,
+        )
+        lo, hi = pat.range_of_motion_deg
+        return cls(
+            geometry=geometry,
+            motor=motor,
+            driver=DriverParams(dev.driver.gain, dev.driver.time_constant_s),
+            load=load,
+            n_motors=dev.n_motors,
+            supply_voltage_v=dev.supply_voltage_v,
+            pretension_n=cab.pretension_n,
+            mount_signs=tuple(1 if s == "normal" else -1 for s in dev.motor_mounting),
+            range_of_motion_rad=(float(deg_to_rad(lo)), float(deg_to_rad(hi))),
+            max_speed_rad_s=float(deg_to_rad(pat.max_speed_deg_s)),
+            max_accel_rad_s2=float(deg_to_rad(pat.max_acceleration_deg_s2)),
+            coulomb_friction_nm=scenario.simulation.coulomb_friction_nm,
+        )
+
+    def with_load(self, **changes: float) -> DeviceModel:
+        """A copy with load parameters changed, e.g. ``with_load(mass_kg=1.8)``."""
+        return replace(self, load=replace(self.load, **changes))
+
+    # -- static relations ------------------------------------------------------------
+    def reflected_inertia(self, elbow_angle_rad: ArrayLike) -> FloatArray:
+        """Forearm inertia reflected to each motor's shaft, ``I_e / (n J^2)`` [kg*m^2]."""
+        _, J, _, _ = self.geometry.motor_angle_derivatives(elbow_angle_rad)
+        return self.load.inertia_kg_m2 / (self.n_motors * J * J)
+
+    def motor_load_torque(
+        self,
+        elbow_angle_rad: ArrayLike,
+        elbow_speed_rad_s: ArrayLike = 0.0,
+        elbow_accel_rad_s2: ArrayLike = 0.0,
+    ) -> FloatArray:
+        """Torque the arm puts on each motor's shaft through its cable, ``R T`` [N*m].
+
+        At rest this is the gravity load ``tau_g / (n J)`` (errata 5).
+        """
+        _, J, _, _ = self.geometry.motor_angle_derivatives(elbow_angle_rad)
+        tau = self.load.elbow_torque(elbow_angle_rad, elbow_speed_rad_s, elbow_accel_rad_s2)
+        return tau / (self.n_motors * J)
+
+    def cable_tension(
+        self,
+        elbow_angle_rad: ArrayLike,
+        elbow_speed_rad_s: ArrayLike = 0.0,
+        elbow_accel_rad_s2: ArrayLike = 0.0,
+    ) -> FloatArray:
+        """Tension each cable needs for a motion, ``tau_elbow / (n |dl/dalpha|)`` [N]."""
+        return self.motor_load_torque(
+            elbow_angle_rad, elbow_speed_rad_s, elbow_accel_rad_s2
+        ) / self.geometry.pulley_radius_m
+
+    def motor_kinematics(
+        self, elbow_angle_rad: ArrayLike, elbow_speed_rad_s: ArrayLike, elbow_accel_rad_s2: ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Motor angle, speed and acceleration for an elbow motion (chain rule)."""
+        th, J, Ja, _ = self.geometry.motor_angle_derivatives(elbow_angle_rad)
+        ad = np.asarray(elbow_speed_rad_s, dtype=float)
+        add = np.asarray(elbow_accel_rad_s2, dtype=float)
+        return th, J * ad, J * add + Ja * ad * ad
+
+    def required_motor_torque(
+        self, elbow_angle_rad: ArrayLike, elbow_speed_rad_s: ArrayLike, elbow_accel_rad_s2: ArrayLike
+    ) -> FloatArray:
+        """Torque each motor must produce for a motion, ``I_m theta'' + F_m theta' + R T`` [N*m]."""
+        _, thd, thdd = self.motor_kinematics(elbow_angle_rad, elbow_speed_rad_s, elbow_accel_rad_s2)
+        m = self.motor
+        return (
+            m.inertia_kg_m2 * thdd
+            + m.friction_nm_s_per_rad * thd
+            + self.motor_load_torque(elbow_angle_rad, elbow_speed_rad_s, elbow_accel_rad_s2)
+        )
+
+    def required_voltage(
+        self, elbow_angle_rad: ArrayLike, elbow_speed_rad_s: ArrayLike, elbow_accel_rad_s2: ArrayLike
+    ) -> FloatArray:
+        """Command voltage each motor needs for a motion (quasi-static electrical part) [V]."""
+        _, thd, _ = self.motor_kinematics(elbow_angle_rad, elbow_speed_rad_s, elbow_accel_rad_s2)
+        tau = self.required_motor_torque(elbow_angle_rad, elbow_speed_rad_s, elbow_accel_rad_s2)
+        m = self.motor
+        u_arm = m.resistance_ohm * tau / m.torque_constant_nm_per_a + m.back_emf_v_s_per_rad * thd
+        return u_arm / self.driver.gain
+
+    @property
+    def volts_per_nm(self) -> float:
+        """Command voltage that holds 1 N*m at standstill, ``R_a / (k_drv k_t)`` [V/(N*m)]."""
+        return self.motor.resistance_ohm / (self.driver.gain * self.motor.torque_constant_nm_per_a)
+
+    # -- linearisation ---------------------------------------------------------------
+    def linearise(
+        self,
+        elbow_angle_rad: float | None = None,
+        *,
+        include_driver: bool = True,
+        include_load: bool = True,
+    ) -> LinearPlant:
+        """The linearised plant of one motor with its share of the arm, at rest at ``alpha``.
+
+        Same parameters as :class:`NonlinearPlant`.  Per motor: inertia
+        ``I_m + I_e/(n J^2)``, viscous friction ``F_m + b/(n J^2)``, and the slope of the
+        gravity load with the motor angle as a (softening) stiffness; the gravity load
+        itself enters through ``E``.  With ``include_driver`` the driver lag is a state.
+        The armature inductance, when set, is neglected here (its pole is far faster).
+
+        Parameters
+        ----------
+        elbow_angle_rad : float, optional
+            Operating point; default the reference pose ``alpha_0``.
+        include_driver : bool
+            Keep the driver lag ``u_drv`` as a third state.
+        include_load : bool
+            Include the reflected arm inertia, damping and gravity stiffness.
+        """
+        a = self.geometry.zero_elbow_angle_rad if elbow_angle_rad is None else float(elbow_angle_rad)
+        m = self.motor
+        inertia, fric, stiff = m.inertia_kg_m2, m.friction_nm_s_per_rad, 0.0
+        if include_load:
+            _, J, Ja, _ = self.geometry.motor_angle_derivatives(a)
+            J, Ja = float(J), float(Ja)
+            n = self.n_motors
+            inertia += self.load.inertia_kg_m2 / (n * J * J)
+            fric += self.load.joint_damping_nm_s_per_rad / (n * J * J)
+            # C_r(alpha) = tau_g / (n J); dC_r/dtheta = (dC_r/dalpha) / J
+            tg = float(self.load.gravity_torque(a))
+            dtg = float(self.load.gravity_torque_slope(a))
+            stiff = ((dtg * J - tg * Ja) / (n * J * J)) / J
+        damping = fric + m.torque_constant_nm_per_a * m.back_emf_v_s_per_rad / m.resistance_ohm
+        km = self.driver.gain * m.torque_constant_nm_per_a / (m.resistance_ohm * damping)
+        tm = inertia / damping
+        from cadel.model.linear import motor_plant
+
+        return motor_plant(
+            km,
+            tm,
+            volts_per_nm=self.volts_per_nm,
+            inertia_kg_m2=inertia,
+            load_stiffness_nm_per_rad=stiff,
+            driver_time_constant_s=self.driver.time_constant_s if include_driver else 0.0,
+            operating_elbow_angle_rad=a,
+        )
+
+
+@dataclass(frozen=True)
+class PlantOutputs:
+    """Physical signals of a plant state, batched.
+
+    Attributes (shapes ``(batch, n_motors)`` unless noted)
+    ------------------------------------------------------
+    motor_angle_rad, motor_speed_rad_s, motor_accel_rad_s2
+        Output-shaft motion of each motor, winding positive.
+    armature_voltage_v, current_a, motor_torque_nm
+        Driver output, armature current and electromagnetic torque of each motor.
+    load_torque_nm
+        Torque of the cable on each shaft, ``R T`` [N*m].
+    cable_tension_n
+        Tension of each cable [N] (coupled plant; zero when uncoupled).
+    elbow_angle_rad, elbow_speed_rad_s : shape (batch,)
+        The forearm (coupled plant; NaN when uncoupled).
+    """
+
+    motor_angle_rad: FloatArray
+    motor_speed_rad_s: FloatArray
+    motor_accel_rad_s2: FloatArray
+    armature_voltage_v: FloatArray
+    current_a: FloatArray
+    motor_torque_nm: FloatArray
+    load_torque_nm: FloatArray
+    cable_tension_n: FloatArray
+    elbow_angle_rad: FloatArray
+    elbow_speed_rad_s: FloatArray
+
+
+@dataclass
+class _Layout:
+    n_dof: int
+    n_motors: int
+    has_driver: bool
+    has_current: bool
+    dof_of_motor: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @property
+    def theta(self) -> slice:
+        return slice(0, self.n_dof)
+
+    @property
+    def omega(self) -> slice:
+        return slice(self.n_dof, 2 * self.n_dof)
+
+    @property
+    def udrv(self) -> slice:
+        s = 2 * self.n_dof
+        return slice(s, s + (self.n_motors if self.has_driver else 0))
+
+    @property
+    def current(self) -> slice:
+        s = self.udrv.stop
+        return slice(s, s + (self.n_motors if self.has_current else 0))
+
+    @property
+    def n_states(self) -> int:
+        return self.current.stop
+
+
+class NonlinearPlant:
+    """The device's nonlinear dynamics, batched, integrated exactly in its linear part.
+
+    Parameters
+    ----------
+    model : DeviceModel
+        Parameters (nominal).
+    coupled : bool
+        ``True``: the motors wind cables on one forearm (one mechanical degree of
+        freedom, gravity and inertia shared).  ``False``: independent unloaded motors
+        (a servo on the bench).
+    n_motors : int, optional
+        Number of motors; default ``model.n_motors``.
+    loads : sequence of ForearmLoad, optional
+        One load per batch row (e.g. forearm-mass variants); default the model's load
+        for every row.  Motor, driver and geometry are common to the batch.
+
+    Notes
+    -----
+    State per row: ``[theta (n_dof), omega (n_dof), u_drv (n_motors, if T_drv > 0),
+    i_a (n_motors, if L_a > 0)]`` with ``n_dof = 1`` coupled, ``n_motors`` uncoupled.
+    The part that is linear with constant coefficients (motor, driver, nominal inertia)
+    is integrated exactly with the matrix exponential over a step with the input held
+    (zero-order hold); the rest (gravity, the variation of the reflected inertia, the
+    centripetal term, Coulomb friction) is an acceleration ``N(x)`` held to first order
+    across the step (ETD2 predictor-corrector), so the scheme is exact for the linear
+    motor and second order in the nonlinear terms.
+    """
+
+    def __init__(
+        self,
+        model: DeviceModel,
+        *,
+        coupled: bool = True,
+        n_motors: int | None = None,
+        loads: Any = None,
+    ) -> None:
+        self.model = model
+        self.coupled = coupled
+        self.n_motors = model.n_motors if n_motors is None else int(n_motors)
+        if self.n_motors < 1:
+            raise ConfigError(f"n_motors must be >= 1, got {self.n_motors}")
+        m = model.motor
+        n_dof = 1 if coupled else self.n_motors
+        self._lay = _Layout(
+            n_dof=n_dof,
+            n_motors=self.n_motors,
+            has_driver=model.driver.time_constant_s > 0,
+            has_current=m.inductance_h > 0,
+            dof_of_motor=np.zeros(self.n_motors, dtype=np.int64)
+            if coupled
+            else np.arange(self.n_motors),
+        )
+        loads = [model.load] if loads is None else list(loads)
+        if not loads:
+            raise ConfigError("loads must hold at least one ForearmLoad")
+        self._loads = loads
+        self._mass = np.array([ld.mass_kg for ld in loads])
+        self._lc = np.array([ld.com_distance_m for ld in loads])
+        self._ie = np.array([ld.inertia_kg_m2 for ld in loads])
+        self._b = np.array([ld.joint_damping_nm_s_per_rad for ld in loads])
+        # nominal inertia per dof for the exact linear part (first row, at alpha_0)
+        mot_per_dof = self.n_motors if coupled else 1
+        i_nom = mot_per_dof * m.inertia_kg_m2
+        if coupled:
+            _, J0, _, _ = model.geometry.motor_angle_derivatives(model.geometry.zero_elbow_angle_rad)
+            i_nom += float(self._ie[0]) / float(J0) ** 2
+        self._i_nom = i_nom
+        self._cache: dict[tuple[float, int], tuple[FloatArray, ...]] = {}
+
+    # -- layout --------------------------------------------------------------------------
+    @property
+    def n_states(self) -> int:
+        """Number of states per batch row."""
+        return self._lay.n_states
+
+    @property
+    def batch_params(self) -> int:
+        """Number of load variants (1 = the same load for every row)."""
+        return len(self._loads)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        lay = self._lay
+        dofs = [""] if self.coupled else [str(i + 1) for i in range(lay.n_dof)]
+        mots = [str(i + 1) for i in range(self.n_motors)]
+        names = [f"theta{d}" for d in dofs] + [f"omega{d}" for d in dofs]
+        if lay.has_driver:
+            names += [f"u_drv{i}" for i in mots]
+        if lay.has_current:
+            names += [f"i_a{i}" for i in mots]
+        return tuple(names)
+
+    def initial_state(
+        self,
+        batch: int = 1,
+        elbow_angle_rad: float | None = None,
+        motor_angle_rad: float | None = None,
+        *,
+        hold: bool = False,
+    ) -> FloatArray:
+        """A state at rest, shape ``(batch, n_states)``.
+
+        Coupled: at the elbow angle given (default ``alpha_0``, motor angle 0).
+        Uncoupled: every motor at ``motor_angle_rad`` (default 0).
+        With ``hold`` the driver output (and current) start at the values that hold
+        the gravity load, as when the device was already holding the arm; otherwise
+        they start at 0 and the arm begins to sag until the controller acts.
+        """
+        self._check_batch(batch)
+        x = np.zeros((batch, self.n_states))
+        lay = self._lay
+        if self.coupled:
+            a = self.model.geometry.zero_elbow_angle_rad if elbow_angle_rad is None else elbow_angle_rad
+            x[:, lay.theta] = float(self.model.geometry.motor_angle(a))
+            if hold:
+                m = self.model.motor
+                c_r = self._mass * 9.80665 * self._lc * np.cos(a)
+                _, J, _, _ = self.model.geometry.motor_angle_derivatives(a)
+                cur = c_r / (self.n_motors * float(J)) / m.torque_constant_nm_per_a
+                cur = np.broadcast_to(cur, (batch,))[:, None]
+                if lay.has_driver:
+                    x[:, lay.udrv] = cur * m.resistance_ohm
+                if lay.has_current:
+                    x[:, lay.current] = cur
+        elif motor_angle_rad is not None:
+            x[:, lay.theta] = motor_angle_rad
+        return x
+
+    def _check_batch(self, batch: int) -> None:
+        if self.batch_params not in (1, batch):
+            raise ConfigError(
+                f"batch must be {self.batch_params} (one row per load variant), got {batch}"
+            )
+
+    # -- exact discretisation ------------------------------------------------------------
+    def _matrices(self, inv_inertia: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Continuous ``A`` (n_x, n_x), ``B`` (n_x, n_motors), ``G`` (n_x, n_dof) for a
+        frozen inverse inertia ``s = 1/I_dof`` of every dof.
+
+        ``omega' = s * (sum_i k_t i_i - F_m omega) + N`` is the linear part; ``N`` (gravity,
+        joint damping, centripetal term, friction and the change of ``s`` within a step)
+        enters through ``G``.
+        """
+        lay, m, drv = self._lay, self.model.motor, self.model.driver
+        nx, nd, nm = lay.n_states, lay.n_dof, self.n_motors
+        A = np.zeros((nx, nx))
+        B = np.zeros((nx, nm))
+        G = np.zeros((nx, nd))
+        kt, ke, ra = m.torque_constant_nm_per_a, m.back_emf_v_s_per_rad, m.resistance_ohm
+        th, om, ud, cu = lay.theta, lay.omega, lay.udrv, lay.current
+        for d in range(nd):
+            A[th.start + d, om.start + d] = 1.0
+            G[om.start + d, d] = 1.0
+        for i in range(nm):
+            w = om.start + int(lay.dof_of_motor[i])
+            # the applied voltage, either the driver state or k_drv u directly
+            if lay.has_driver:
+                A[ud.start + i, ud.start + i] = -1.0 / drv.time_constant_s
+                B[ud.start + i, i] = drv.gain / drv.time_constant_s
+            if lay.has_current:
+                c = cu.start + i
+                A[c, c] = -ra / m.inductance_h
+                A[c, w] += -ke / m.inductance_h
+                if lay.has_driver:
+                    A[c, ud.start + i] = 1.0 / m.inductance_h
+                else:
+                    B[c, i] = drv.gain / m.inductance_h
+                A[w, c] += kt * inv_inertia
+            else:
+                A[w, w] += -kt * ke / ra * inv_inertia
+                if lay.has_driver:
+                    A[w, ud.start + i] += kt / ra * inv_inertia
+                else:
+                    B[w, i] += drv.gain * kt / ra * inv_inertia
+            A[w, w] += -m.friction_nm_s_per_rad * inv_inertia
+        return A, B, G
+
+    def _exact_blocks(self, inv_inertia: float, dt_s: float) -> FloatArray:
+        """``[Phi, Gamma_B, Gamma1_G, Gamma2_G/h]`` side by side, shape (n_x, n_x + n_u + 2 n_g).
+
+        ``x+ = Phi x + Gamma_B u + Gamma1_G N0 + Gamma2_G/h (N1 - N0)`` integrates
+        ``x' = A x + B u + G N(t)`` exactly for ``u`` constant and ``N`` linear in time
+        (one augmented matrix exponential).
+        """
+        A, B, G = self._matrices(inv_inertia)
+        nx, nu, ng = A.shape[0], B.shape[1], G.shape[1]
+        size = nx + nu + 2 * ng
+        M = np.zeros((size, size))
+        M[:nx, :nx] = A
+        M[:nx, nx : nx + nu] = B
+        M[:nx, nx + nu : nx + nu + ng] = G
+        M[nx + nu : nx + nu + ng, nx + nu + ng :] = np.eye(ng)
+        E = scipy.linalg.expm(M * dt_s)
+        out = E[:nx, :].copy()
+        out[:, nx + nu + ng :] /= dt_s
+        return out
+
+    def _inv_inertia_range(self) -> tuple[float, float]:
+        """Bounds of ``s = 1/I_dof`` over the reachable poses of every load variant."""
+        m = self.model
+        mot_per_dof = self.n_motors if self.coupled else 1
+        s_hi = 1.0 / (mot_per_dof * m.motor.inertia_kg_m2)
+        if not self.coupled:
+            return s_hi, s_hi
+        lo, hi = m.geometry.monotone_range_rad
+        a = np.linspace(lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo), 400)
+        _, J, _, _ = m.geometry.motor_angle_derivatives(a)
+        i_max = mot_per_dof * m.motor.inertia_kg_m2 + float(self._ie.max()) / float(np.min(J)) ** 2
+        return 1.0 / i_max, s_hi
+
+    def discretise(self, dt_s: float) -> tuple[FloatArray, float, float]:
+        """Polynomial fit in the inverse inertia of the exact step blocks.
+
+        The exact step for a frozen inertia is an entire function of ``s = 1/I_dof``;
+        a Chebyshev fit over the reachable range (checked to 1e-13 relative) lets a batch
+        of rows with different poses use exact exponentials at the cost of a few
+        matrix products.
+
+        Returns
+        -------
+        coeffs : ndarray, shape (K, n_x, n_x + n_u + 2 n_g)
+            Monomial coefficients in the normalised ``z = (s - s_mid) / s_half``.
+        s_mid, s_half : float
+        """
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ConfigError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        key = (float(dt_s), 0)
+        if key in self._cache:
+            c, s_mid, s_half = self._cache[key]
+            return c, float(s_mid), float(s_half)
+        s_lo, s_hi = self._inv_inertia_range()
+        s_mid, s_half = 0.5 * (s_lo + s_hi), 0.5 * (s_hi - s_lo)
+        if s_half <= 0:
+            coeffs = self._exact_blocks(s_mid, dt_s)[None]
+        else:
+            for deg in (6, 9, 12, 16, 20):
+                nodes = np.cos(np.pi * (np.arange(deg + 1) + 0.5) / (deg + 1))
+                vals = np.stack([self._exact_blocks(s_mid + s_half * z, dt_s) for z in nodes])
+                V = np.vander(nodes, deg + 1, increasing=True)
+                coeffs = np.linalg.solve(V, vals.reshape(deg + 1, -1)).reshape((deg + 1,) + vals.shape[1:])
+                z_chk = np.linspace(-1, 1, 7)
+                worst = 0.0
+                for z in z_chk:
+                    exact = self._exact_blocks(s_mid + s_half * z, dt_s)
+                    approx = np.tensordot(z ** np.arange(deg + 1), coeffs, axes=1)
+                    worst = max(worst, float(np.max(np.abs(approx - exact)) / max(1.0, np.max(np.abs(exact)))))
+                if worst < 1e-13:
+                    break
+        self._cache[key] = (coeffs, s_mid, s_half)
+        return coeffs, s_mid, s_half
+
+    # -- the nonlinear part ------------------------------------------------------------------
+    def _electrical(self, x: FloatArray, u_v: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Applied armature voltage and current per motor, shape (batch, n_motors)."""
+        lay, m = self._lay, self.model.motor
+        u_arm = x[:, lay.udrv] if lay.has_driver else self.model.driver.gain * u_v
+        if lay.has_current:
+            cur = x[:, lay.current]
+        else:
+            om = x[:, lay.omega][:, lay.dof_of_motor]
+            cur = (u_arm - m.back_emf_v_s_per_rad * om) / m.resistance_ohm
+        return u_arm, cur
+
+    def _forces(
+        self, x: FloatArray, u_v: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray | None, FloatArray | None]:
+        """Per dof: the linear motor torque, the other torques, ``s = 1/I_dof``, ``ds/dalpha``
+        and the elbow angle (coupled plant; ``None`` uncoupled)."""
+        lay, m = self._lay, self.model.motor
+        om = x[:, lay.omega]
+        _, cur = self._electrical(x, u_v)
+        om_m = om[:, lay.dof_of_motor]
+        tau_m = m.torque_constant_nm_per_a * cur - m.friction_nm_s_per_rad * om_m
+        tc = self.model.coulomb_friction_nm
+        other_m = np.zeros_like(tau_m)
+        if tc > 0:
+            # Coulomb friction with a linear zone narrow enough for the explicit step
+            # (width 2 tau_c h / I), sign(omega) outside it.
+            other_m = -tc * np.clip(om_m / self._friction_zone, -1.0, 1.0)
+        if not self.coupled:
+            s = np.full_like(tau_m, 1.0 / m.inertia_kg_m2)
+            return tau_m, other_m, s, None, None
+        torque = tau_m.sum(axis=1, keepdims=True)
+        other = other_m.sum(axis=1, keepdims=True)
+        geo = self.model.geometry
+        alpha = geo.elbow_angle(x[:, lay.theta][:, 0])
+        _, J, Ja, _ = geo.motor_angle_derivatives(alpha)
+        w = om[:, 0]
+        tau_g = self._mass * 9.80665 * self._lc * np.cos(alpha)
+        other = other + (
+            -self._b * w / (J * J) - tau_g / J + self._ie * Ja * w * w / J**4
+        )[:, None]
+        i_dof = self.n_motors * m.inertia_kg_m2 + self._ie / (J * J)
+        s = 1.0 / i_dof
+        ds_da = s * s * 2.0 * self._ie * Ja / J**3
+        return torque, other, s[:, None], ds_da[:, None], alpha
+
+    _friction_zone: float = 1e-3
+
+    def acceleration(self, x: ArrayLike, u_v: ArrayLike) -> FloatArray:
+        """The full acceleration of every dof, shape (batch, n_dof) [rad/s^2]."""
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        lin, other, s, _, _ = self._forces(x, self._as_input(u_v, x.shape[0]))
+        return s * (lin + other)
+
+    # -- integration ---------------------------------------------------------------------
+    def step(self, x: ArrayLike, u_v: ArrayLike, dt_s: float) -> FloatArray:
+        """Advance the state by ``dt_s`` with the voltage commands held constant.
+
+        The inertia is frozen at its value at the predicted mid-step pose; the motor,
+        driver and that inertia are integrated exactly, the remaining accelerations to
+        second order (ETD2).
+
+        Parameters
+        ----------
+        x : array_like, shape (batch, n_states)
+        u_v : array_like, shape (batch, n_motors) or (batch,)
+            Command voltage of each motor [V] (before the driver; not saturated here).
+        dt_s : float
+            Step [s].
+
+        Returns
+        -------
+        ndarray, shape (batch, n_states)
+        """
+        x = np.asarray(x, dtype=float)
+        u = self._as_input(u_v, x.shape[0])
+        coeffs, s_mid, s_half = self.discretise(dt_s)
+        self._friction_zone = max(1e-6, 2.0 * self.model.coulomb_friction_nm * dt_s / self._i_nom)
+        lin0, other0, s0, ds0, alpha0 = self._forces(x, u)
+        if alpha0 is None:
+            s_m = s0[:, :1]
+        else:
+            _, J0, _, _ = self.model.geometry.motor_angle_derivatives(alpha0)
+            # inverse inertia at the predicted mid-step pose (first order in h)
+            s_m = s0 + ds0 * (x[:, self._lay.omega] / J0[:, None]) * (0.5 * dt_s)
+        n0 = s0 * (lin0 + other0) - s_m * lin0
+        # the exact step blocks at s_m for every row: sum_k z^k C_k
+        K = coeffs.shape[0]
+        z = (s_m[:, 0] - s_mid) / s_half if s_half > 0 else np.zeros(x.shape[0])
+        zp = z[:, None] ** np.arange(K)  # (batch, K)
+        nx, nu = x.shape[1], u.shape[1]
+        ng = n0.shape[1]
+        vec = np.concatenate([x, u, n0], axis=1)  # (batch, nx + nu + ng)
+        flat = coeffs[:, :, : nx + nu + ng]  # (K, nx, nx+nu+ng)
+        # y_k = C_k @ vec for every row, weighted by z^k
+        pred = np.einsum("bk,kij,bj->bi", zp, flat, vec, optimize=False)
+        lin1, other1, s1, _, _ = self._forces(pred, u)
+        n1 = s1 * (lin1 + other1) - s_m * lin1
+        g2 = coeffs[:, :, nx + nu + ng :]  # (K, nx, ng)
+        return pred + np.einsum("bk,kij,bj->bi", zp, g2, n1 - n0, optimize=False)
+
+    def _as_input(self, u_v: ArrayLike, batch: int) -> FloatArray:
+        u = np.asarray(u_v, dtype=float)
+        if u.ndim == 1 and self.n_motors == 1 and u.shape[0] == batch:
+            u = u[:, None]
+        elif u.ndim == 1 and u.shape[0] == batch:
+            u = np.repeat(u[:, None], self.n_motors, axis=1)
+        elif u.ndim == 0:
+            u = np.full((batch, self.n_motors), float(u))
+        if u.shape != (batch, self.n_motors):
+            raise ConfigError(
+                f"u_v must have shape ({batch}, {self.n_motors}) or ({batch},), got {u.shape}"
+            )
+        return u
+
+    def derivatives(self, x: ArrayLike, u_v: ArrayLike) -> FloatArray:
+        """The continuous right-hand side ``x'`` (for reference integrators and tests)."""
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        u = self._as_input(u_v, x.shape[0])
+        lin, other, s, _, _ = self._forces(x, u)
+        # the linear matrices at s = 1 give the electrical/driver rows; the omega rows are
+        # replaced by the full acceleration
+        A, B, G = self._matrices(0.0)
+        dx = x @ A.T + u @ B.T
+        dx[:, self._lay.omega] = s * (lin + other)
+        return dx
+
+    # -- outputs -----------------------------------------------------------------------------
+    def outputs(self, x: ArrayLike, u_v: ArrayLike) -> PlantOutputs:
+        """Physical signals of a state under the commands ``u_v`` (see :class:`PlantOutputs`)."""
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        u = self._as_input(u_v, x.shape[0])
+        lay, m = self._lay, self.model.motor
+        u_arm, cur = self._electrical(x, u)
+        full = self.acceleration(x, u)
+        alpha = (
+            self.model.geometry.elbow_angle(x[:, lay.theta][:, 0]) if self.coupled else None
+        )
+        idx = lay.dof_of_motor
+        th = x[:, lay.theta][:, idx]
+        om = x[:, lay.omega][:, idx]
+        acc = full[:, idx]
+        tau = m.torque_constant_nm_per_a * cur
+        load = tau - m.friction_nm_s_per_rad * om - m.inertia_kg_m2 * acc
+        if self.coupled:
+            tension = load / self.model.geometry.pulley_radius_m
+            _, J, _, _ = self.model.geometry.motor_angle_derivatives(alpha)
+            elbow, elbow_speed = alpha, x[:, lay.omega][:, 0] / J
+        else:
+            tension = np.zeros_like(load)
+            elbow = elbow_speed = np.full(x.shape[0], np.nan)
+        return PlantOutputs(
+            motor_angle_rad=th,
+            motor_speed_rad_s=om,
+            motor_accel_rad_s2=acc,
+            armature_voltage_v=u_arm,
+            current_a=cur,
+            motor_torque_nm=tau,
+            load_torque_nm=load,
+            cable_tension_n=tension,
+            elbow_angle_rad=np.asarray(elbow, dtype=float),
+            elbow_speed_rad_s=np.asarray(elbow_speed, dtype=float),
+        )
+

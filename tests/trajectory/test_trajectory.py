@@ -1,0 +1,125 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cadel.errors import TrajectoryError
+from cadel.trajectory import build_trajectory, plan_trajectory, quintic_coeffs, via_point_coeffs
+from cadel.trajectory.plan import Trajectory
+from cadel.trajectory.polynomial import Piece, evaluate
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(0.05, 60.0),
+)
+def test_quintic_boundary_conditions(q0, q1, T):
+    p = [Piece(0.0, T, quintic_coeffs(q0, q1, T), "s")]
+    q, qd, qdd, _ = evaluate(p, np.array([0.0, T]))
+    scale = max(1.0, abs(q1 - q0))
+    assert q[0] == pytest.approx(q0, abs=1e-12 * scale)
+    assert q[1] == pytest.approx(q1, abs=1e-9 * scale)
+    np.testing.assert_allclose(qd, 0.0, atol=1e-9 * scale / T)
+    np.testing.assert_allclose(qdd, 0.0, atol=1e-8 * scale / T**2)
+    # the peak speed of a rest-to-rest quintic is 15/8 (q1-q0)/T, at mid time
+    if abs(q1 - q0) > 1e-6:
+        vmin, smin, vmax, smax = p[0].extreme_values(1)
+        peak, at = (vmax, smax) if q1 > q0 else (vmin, smin)
+        assert peak == pytest.approx(15 / 8 * (q1 - q0) / T, rel=1e-9)
+        assert at == pytest.approx(T / 2, rel=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(0.2, 10.0), min_size=1, max_size=5),
+    st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6),
+)
+def test_via_points_are_continuous_to_the_second_derivative(durations, angles):
+    times = np.concatenate([[0.0], np.cumsum(durations)])
+    q = np.array(angles[: len(times)])
+    coeffs = via_point_coeffs(times, q)
+    pieces = [Piece(times[j], durations[j], c, f"p{j}") for j, c in enumerate(coeffs)]
+    eps = 1e-9
+    for j, tj in enumerate(times):
+        v = evaluate(pieces, np.array([tj]))
+        assert v[0][0] == pytest.approx(q[j], abs=1e-8)
+        if 0 < j < len(times) - 1:
+            left = [np.polynomial.polynomial.polyval(durations[j - 1], pieces[j - 1].derivative_coeffs(o)) for o in range(3)]
+            right = [np.polynomial.polynomial.polyval(0.0, pieces[j].derivative_coeffs(o)) for o in range(3)]
+            np.testing.assert_allclose(left, right, atol=1e-7 * (1 + max(map(abs, left))))
+    start = evaluate(pieces, np.array([0.0]))
+    end = evaluate(pieces, np.array([times[-1] - eps]))
+    assert abs(start[1][0]) < 1e-9 and abs(start[2][0]) < 1e-9
+    assert abs(end[1][0]) < 1e-6 and abs(end[2][0]) < 1e-5
+
+
+def test_default_is_the_thesis_cycle(scenario, model):
+    tr = plan_trajectory(scenario, model)
+    assert tr.duration_s == pytest.approx(50.0)
+    t = np.array([0.0, 10.0, 12.0, 36.0, 38.0, 50.0])
+    e = tr.elbow(t)
+    np.testing.assert_allclose(np.degrees(e.alpha), [0, 60, 60, -60, -60, 0], atol=1e-9)
+
+
+def test_motor_reference_uses_the_chain_rule(scenario, model):
+    tr = plan_trajectory(scenario, model)
+    t = np.linspace(0.3, 49.7, 3001)
+    h = 1e-5
+    r = tr.motor_reference(model, t)
+    rp, rm = tr.motor_reference(model, t + h), tr.motor_reference(model, t - h)
+    np.testing.assert_allclose(r.dtheta, (rp.theta - rm.theta) / (2 * h), atol=1e-7)
+    np.testing.assert_allclose(r.ddtheta, (rp.dtheta - rm.dtheta) / (2 * h), atol=1e-7)
+    np.testing.assert_allclose(r.dddtheta, (rp.ddtheta - rm.ddtheta) / (2 * h), atol=1e-6)
+    np.testing.assert_allclose(model.geometry.elbow_angle(r.theta), r.elbow.alpha, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("trajectory.segments[0].to_deg=70", r"trajectory.segments\[0\] reaches 70.0 deg .* outside the patient's range of motion \[-65.0, 65.0\] deg"),
+        ("trajectory.segments[0].duration_s=1.0", r"trajectory.segments\[0\] peak speed 112.5 deg/s .* exceeds patient.max_speed_deg_s = 60.0"),
+        ("patient.max_acceleration_deg_s2=2", r"trajectory.segments\[0\] peak acceleration 3.5 deg/s\^2 .* exceeds patient.max_acceleration_deg_s2 = 2.0"),
+    ],
+)
+def test_unsafe_motions_are_refused_with_segment_and_value(scenario, override, match):
+    sc = scenario.with_overrides([override])
+    with pytest.raises(TrajectoryError, match=match):
+        plan_trajectory(sc)
+
+
+def test_slackening_motion_is_refused(scenario):
+    # a fast extension with a light arm: gravity cannot follow, the cables would go slack
+    sc = scenario.with_overrides([
+        "patient.max_speed_deg_s=1000", "patient.max_acceleration_deg_s2=100000",
+        "trajectory.segments[1].duration_s=0.5", "device.cable.pretension_n=2",
+    ])
+    with pytest.raises(TrajectoryError, match=r"cable tension of -?\d+\.\d+ N at t = .* a cable would go slack"):
+        plan_trajectory(sc)
+
+
+def test_a_plan_inside_the_limits_never_exceeds_them(scenario, model):
+    tr = plan_trajectory(scenario, model)
+    e = tr.sample(1e-3)
+    lo, hi = model.range_of_motion_rad
+    assert e.alpha.min() >= lo and e.alpha.max() <= hi
+    assert np.abs(e.dalpha).max() <= model.max_speed_rad_s
+    assert np.abs(e.ddalpha).max() <= model.max_accel_rad_s2
+
+
+def test_repetitions_and_via_points(scenario):
+    sc = scenario.with_overrides(["trajectory.repetitions=3"])
+    tr = build_trajectory(sc)
+    assert tr.duration_s == pytest.approx(150.0)
+    via = scenario.with_overrides([
+        "trajectory.kind=via-points",
+        "trajectory.via_points=[{at_s=0, angle_deg=0}, {at_s=8, angle_deg=40}, {at_s=20, angle_deg=-40}, {at_s=30, angle_deg=0}]",
+    ])
+    tv = plan_trajectory(via)
+    e = tv.elbow(np.array([0.0, 8.0, 20.0, 30.0]))
+    np.testing.assert_allclose(np.degrees(e.alpha), [0, 40, -40, 0], atol=1e-9)
+    assert len(tv.pieces) == 3
+    bad = scenario.with_overrides(["trajectory.kind=via-points", "trajectory.via_points=[{at_s=0, angle_deg=0}, {at_s=0, angle_deg=10}]"])
+    with pytest.raises(TrajectoryError, match=r"via_points\[1\].at_s must be later"):
+        build_trajectory(bad)
