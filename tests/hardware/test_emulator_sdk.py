@@ -190,9 +190,9 @@ def test_response_faults(sdk: Sdk, emu: Emulator):
     assert sdk.ph.ping(sdk.port, 1)[1] == COMM_RX_TIMEOUT
     emu.corrupt_responses(1)
     assert sdk.ph.ping(sdk.port, 2)[1] == COMM_RX_CORRUPT
-    emu.delay_responses(0.1)
+    emu.delay_responses(0.4)
     assert sdk.ph.ping(sdk.port, 1)[1] == COMM_RX_TIMEOUT
-    time.sleep(0.12)
+    time.sleep(0.45)
     assert sdk.ph.ping(sdk.port, 1) == (1060, COMM_SUCCESS, 0)
     emu.silence(2)
     assert sdk.ph.ping(sdk.port, 2)[1] == COMM_RX_TIMEOUT
@@ -232,8 +232,11 @@ def test_coupled_servos_load_each_other():
         s.w1(1, MODE, 16), s.w1(1, TORQUE, 1)
         s.w2(1, 100, 300)  # servo 1 winds its cable; servo 2 (torque off) is dragged
         s.wait_sim(0.3)
-        moved1 = s.r(1, 132, 4, signed=True) - 2048
-        moved2 = s.r(2, 132, 4, signed=True) - p2
+        gsr = GroupSyncRead(s.port, s.ph, 132, 4)  # both positions at one instant
+        gsr.addParam(1), gsr.addParam(2)
+        assert gsr.txRxPacket() == COMM_SUCCESS
+        moved1 = xl430.to_signed(gsr.getData(1, 132, 4), 4) - 2048
+        moved2 = xl430.to_signed(gsr.getData(2, 132, 4), 4) - p2
         assert moved1 > 50 and moved2 == pytest.approx(-moved1, abs=3)  # mirrored mount
         emu.stop()
         assert emu.error is None

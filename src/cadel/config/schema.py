@@ -157,6 +157,7 @@ class SimulationSection(_Section):
     measurement_delay_s: float = Field(0.0, ge=0, le=1.0)
     coulomb_friction_nm: float = Field(0.0, ge=0)
     seed: int = 0
+    plant_overrides: tuple[str, ...] = ()
 
 
 class ScenarioModel(_Section):

@@ -23,6 +23,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from cadel.control._kernel import controller_step_rows
 from cadel.errors import ConfigError
 
 __all__ = ["W_LAYOUT", "W_INDEX", "Reference", "Measurement", "Controller", "LinearController", "discretize"]
@@ -255,11 +256,15 @@ class LinearController:
 
     def step(self, meas: Measurement, ref: Reference) -> NDArray[np.float64]:
         """Advance one sample and return the saturated command ``u`` [V], shape (batch,)."""
-        w = self.inputs(meas, ref)
-        v = self.output(w)
-        u = np.clip(v, -self.u_max_v, self.u_max_v)
-        self._x = _rowdot(self._x, self.Ad) + _rowdot(w, self.Bd) + (u - v)[:, None] * self.Ld[:, 0][None, :]
+        w = np.ascontiguousarray(self.inputs(meas, ref))
+        self._x, u, _ = controller_step_rows(
+            np.ascontiguousarray(self._x), w, self.Ad, self.Bd, self.C, self.D, self.Ld, self.u_max_v
+        )
         return u
+
+    def kernel_args(self) -> tuple:
+        """``(Ad, Bd, C, D, Ld, u_max_v)`` for :func:`cadel.control._kernel.controller_step_row`."""
+        return (self.Ad, self.Bd, self.C, self.D, self.Ld, self.u_max_v)
 
     def __repr__(self) -> str:
         return f"LinearController(name={self.name!r}, nc={self.n_states}, dt_s={self.dt_s}, u_max_v={self.u_max_v})"

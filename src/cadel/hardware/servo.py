@@ -391,6 +391,13 @@ class EmulatedServo:
         v_max, a_max = prof.limits_from_registers(pv, self["profile_acceleration"],
                                                   abs(goal - p0), time_based)
         self.fw.profile = prof.plan(now_ms, p0, v0, goal, v_max, a_max)
+        if self.torque_on and self.mem[11] != OperatingMode.PWM and self.fw.profile.ongoing(now_ms):
+            # the profile starts with the write: Moving and "profile ongoing" read 1 at once,
+            # not only after the next control period
+            self.mem[123] = int(
+                (self.mem[123] & ~0x31) | MovingStatusBit.PROFILE_ONGOING | self.fw.profile.kind
+            )
+            self.mem[122] = 1
 
     def _start_velocity_ramp(self, now_s: float) -> None:
         now_ms = now_s * 1e3

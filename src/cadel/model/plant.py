@@ -32,6 +32,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from cadel.errors import ConfigError
+from cadel.model import _kernels
 from cadel.model.geometry import CableGeometry
 from cadel.model.linear import LinearPlant
 from cadel.model.load import ForearmLoad
@@ -408,6 +409,7 @@ class NonlinearPlant:
             i_nom += float(self._ie[0]) / float(J0) ** 2
         self._i_nom = i_nom
         self._cache: dict[tuple[float, int], tuple[FloatArray, ...]] = {}
+        self._params: tuple | None = None
 
     # -- layout --------------------------------------------------------------------------
     @property
@@ -591,67 +593,54 @@ class NonlinearPlant:
         self._cache[key] = (coeffs, s_mid, s_half)
         return coeffs, s_mid, s_half
 
-    # -- the nonlinear part ------------------------------------------------------------------
-    def _electrical(self, x: FloatArray, u_v: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Applied armature voltage and current per motor, shape (batch, n_motors)."""
-        lay, m = self._lay, self.model.motor
-        u_arm = x[:, lay.udrv] if lay.has_driver else self.model.driver.gain * u_v
-        if lay.has_current:
-            cur = x[:, lay.current]
-        else:
-            om = x[:, lay.omega][:, lay.dof_of_motor]
-            cur = (u_arm - m.back_emf_v_s_per_rad * om) / m.resistance_ohm
-        return u_arm, cur
+    # -- the compiled kernels (cadel.model._kernels) -------------------------------------
+    def _kernel_params(self) -> tuple[FloatArray, FloatArray, NDArray[np.int64], FloatArray]:
+        if self._params is None:
+            g, m, drv = self.model.geometry, self.model.motor, self.model.driver
+            geo = np.array([g._c0, g._rho, g._psi, g.length_at_zero_m, g.pulley_radius_m])
+            mot = np.array([
+                m.torque_constant_nm_per_a, m.back_emf_v_s_per_rad, m.resistance_ohm,
+                m.inductance_h, m.friction_nm_s_per_rad, m.inertia_kg_m2, drv.gain,
+                drv.time_constant_s, self.model.coulomb_friction_nm, 1e-3,
+            ])
+            lay = np.array([
+                self._lay.n_dof, self.n_motors, int(self._lay.has_driver),
+                int(self._lay.has_current), int(self.coupled),
+            ], dtype=np.int64)
+            load = np.stack([self._mass, self._lc, self._ie, self._b], axis=1)
+            self._params = (geo, mot, lay, np.ascontiguousarray(load))
+        return self._params
 
-    def _forces(
-        self, x: FloatArray, u_v: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray | None, FloatArray | None]:
-        """Per dof: the linear motor torque, the other torques, ``s = 1/I_dof``, ``ds/dalpha``
-        and the elbow angle (coupled plant; ``None`` uncoupled)."""
-        lay, m = self._lay, self.model.motor
-        om = x[:, lay.omega]
-        _, cur = self._electrical(x, u_v)
-        om_m = om[:, lay.dof_of_motor]
-        tau_m = m.torque_constant_nm_per_a * cur - m.friction_nm_s_per_rad * om_m
-        tc = self.model.coulomb_friction_nm
-        other_m = np.zeros_like(tau_m)
-        if tc > 0:
-            # Coulomb friction with a linear zone narrow enough for the explicit step
-            # (width 2 tau_c h / I), sign(omega) outside it.
-            other_m = -tc * np.clip(om_m / self._friction_zone, -1.0, 1.0)
-        if not self.coupled:
-            s = np.full_like(tau_m, 1.0 / m.inertia_kg_m2)
-            return tau_m, other_m, s, None, None
-        torque = tau_m.sum(axis=1, keepdims=True)
-        other = other_m.sum(axis=1, keepdims=True)
-        geo = self.model.geometry
-        alpha = geo.elbow_angle(x[:, lay.theta][:, 0])
-        _, J, Ja, _ = geo.motor_angle_derivatives(alpha)
-        w = om[:, 0]
-        tau_g = self._mass * 9.80665 * self._lc * np.cos(alpha)
-        other = other + (
-            -self._b * w / (J * J) - tau_g / J + self._ie * Ja * w * w / J**4
-        )[:, None]
-        i_dof = self.n_motors * m.inertia_kg_m2 + self._ie / (J * J)
-        s = 1.0 / i_dof
-        ds_da = s * s * 2.0 * self._ie * Ja / J**3
-        return torque, other, s[:, None], ds_da[:, None], alpha
+    def kernel_args(self, dt_s: float) -> tuple:
+        """Arguments after ``(x, u, dt)`` of :func:`cadel.model._kernels.step_row`/``step_rows``.
 
-    _friction_zone: float = 1e-3
+        ``(coeffs, s_mid, s_half, geo, mot, lay, load)`` for a step of ``dt_s``; the
+        simulator's compiled loop calls the same kernel with them.
+        """
+        coeffs, s_mid, s_half = self.discretise(dt_s)
+        geo, mot, lay, load = self._kernel_params()
+        mot = mot.copy()
+        # Coulomb friction gets a linear zone narrow enough for the explicit step
+        # (width 2 tau_c h / I), sign(omega) outside it.
+        mot[9] = max(1e-6, 2.0 * self.model.coulomb_friction_nm * dt_s / self._i_nom)
+        return (np.ascontiguousarray(coeffs), s_mid, s_half, geo, mot, lay, load)
 
     def acceleration(self, x: ArrayLike, u_v: ArrayLike) -> FloatArray:
         """The full acceleration of every dof, shape (batch, n_dof) [rad/s^2]."""
-        x = np.atleast_2d(np.asarray(x, dtype=float))
-        lin, other, s, _, _ = self._forces(x, self._as_input(u_v, x.shape[0]))
-        return s * (lin + other)
+        x = np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=float)))
+        u = np.ascontiguousarray(self._as_input(u_v, x.shape[0]))
+        self._check_batch(x.shape[0])
+        geo, mot, lay, load = self._kernel_params()
+        acc, _, _ = _kernels.forces_rows(x, u, geo, mot, lay, load)
+        return acc
 
     # -- integration ---------------------------------------------------------------------
     def step(self, x: ArrayLike, u_v: ArrayLike, dt_s: float) -> FloatArray:
         """Advance the state by ``dt_s`` with the voltage commands held constant.
 
         The inertia is frozen at its value at the predicted mid-step pose; the motor,
-        driver and that inertia are integrated exactly, the remaining accelerations to
-        second order (ETD2).
+        driver and that inertia are integrated exactly (matrix exponential, fitted in
+        the inverse inertia), the remaining accelerations to second order (ETD2).
 
         Parameters
         ----------
@@ -665,32 +654,12 @@ class NonlinearPlant:
         -------
         ndarray, shape (batch, n_states)
         """
-        x = np.asarray(x, dtype=float)
-        u = self._as_input(u_v, x.shape[0])
-        coeffs, s_mid, s_half = self.discretise(dt_s)
-        self._friction_zone = max(1e-6, 2.0 * self.model.coulomb_friction_nm * dt_s / self._i_nom)
-        lin0, other0, s0, ds0, alpha0 = self._forces(x, u)
-        if alpha0 is None:
-            s_m = s0[:, :1]
-        else:
-            _, J0, _, _ = self.model.geometry.motor_angle_derivatives(alpha0)
-            # inverse inertia at the predicted mid-step pose (first order in h)
-            s_m = s0 + ds0 * (x[:, self._lay.omega] / J0[:, None]) * (0.5 * dt_s)
-        n0 = s0 * (lin0 + other0) - s_m * lin0
-        # the exact step blocks at s_m for every row: sum_k z^k C_k
-        K = coeffs.shape[0]
-        z = (s_m[:, 0] - s_mid) / s_half if s_half > 0 else np.zeros(x.shape[0])
-        zp = z[:, None] ** np.arange(K)  # (batch, K)
-        nx, nu = x.shape[1], u.shape[1]
-        ng = n0.shape[1]
-        vec = np.concatenate([x, u, n0], axis=1)  # (batch, nx + nu + ng)
-        flat = coeffs[:, :, : nx + nu + ng]  # (K, nx, nx+nu+ng)
-        # y_k = C_k @ vec for every row, weighted by z^k
-        pred = np.einsum("bk,kij,bj->bi", zp, flat, vec, optimize=False)
-        lin1, other1, s1, _, _ = self._forces(pred, u)
-        n1 = s1 * (lin1 + other1) - s_m * lin1
-        g2 = coeffs[:, :, nx + nu + ng :]  # (K, nx, ng)
-        return pred + np.einsum("bk,kij,bj->bi", zp, g2, n1 - n0, optimize=False)
+        x = np.ascontiguousarray(np.asarray(x, dtype=float))
+        if x.ndim != 2 or x.shape[1] != self.n_states:
+            raise ConfigError(f"x must have shape (batch, {self.n_states}), got {x.shape}")
+        self._check_batch(x.shape[0])
+        u = np.ascontiguousarray(self._as_input(u_v, x.shape[0]))
+        return _kernels.step_rows(x, u, float(dt_s), *self.kernel_args(dt_s))
 
     def _as_input(self, u_v: ArrayLike, batch: int) -> FloatArray:
         u = np.asarray(u_v, dtype=float)
@@ -710,12 +679,11 @@ class NonlinearPlant:
         """The continuous right-hand side ``x'`` (for reference integrators and tests)."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         u = self._as_input(u_v, x.shape[0])
-        lin, other, s, _, _ = self._forces(x, u)
-        # the linear matrices at s = 1 give the electrical/driver rows; the omega rows are
-        # replaced by the full acceleration
-        A, B, G = self._matrices(0.0)
+        # the electrical and driver rows are linear (any inertia); the omega rows are the
+        # full acceleration of the kernel
+        A, B, _ = self._matrices(0.0)
         dx = x @ A.T + u @ B.T
-        dx[:, self._lay.omega] = s * (lin + other)
+        dx[:, self._lay.omega] = self.acceleration(x, u)
         return dx
 
     # -- outputs -----------------------------------------------------------------------------
@@ -724,7 +692,10 @@ class NonlinearPlant:
         x = np.atleast_2d(np.asarray(x, dtype=float))
         u = self._as_input(u_v, x.shape[0])
         lay, m = self._lay, self.model.motor
-        u_arm, cur = self._electrical(x, u)
+        _, mot, klay, _ = self._kernel_params()
+        u_arm, cur = _kernels.armature_rows(
+            np.ascontiguousarray(x), np.ascontiguousarray(u), mot, klay
+        )
         full = self.acceleration(x, u)
         alpha = (
             self.model.geometry.elbow_angle(x[:, lay.theta][:, 0]) if self.coupled else None

@@ -1,0 +1,246 @@
+"""Fixed-step, batched simulation of a digital controller on the nonlinear device.
+
+The loop is the one that runs on the hardware: at every sample ``t_k = k dt`` the motor
+angle (and speed) is measured, optionally quantised and delayed, the controller
+computes a voltage, the voltage is held (zero-order hold) and the plant is integrated
+over the period.  The plant's linear part is integrated exactly; gravity, the varying
+reflected inertia and friction are held to first order across a step (see
+:class:`cadel.model.plant.NonlinearPlant`).  A single run is a batch of one; a batch of
+load variants runs in one call, in parallel over the cores, each row bit-identical to
+its single run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cadel.errors import ConfigError
+from cadel.model.plant import DeviceModel, NonlinearPlant
+from cadel.sim._loop import N_RECORD, RECORD, run_loop
+from cadel.trajectory.plan import MotorReference, Trajectory
+from cadel.units import RAD_PER_TICK, RAD_S_PER_VELOCITY_UNIT
+
+if TYPE_CHECKING:
+    from cadel.config import Scenario
+    from cadel.control.base import LinearController
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How a run is simulated.
+
+    Parameters
+    ----------
+    plant_substeps : int
+        Plant integration steps per controller sample (>= 1).
+    encoder_quantisation : bool
+        Measure the angle in steps of one encoder tick (4096 per turn).
+    velocity_quantisation : bool
+        Measure the speed in steps of 0.229 rpm (only used by controllers that read it).
+    measurement_delay_s : float
+        Delay of the measurement, rounded to whole samples [s].
+    seed : int
+        Seed of the random sub-tick encoder offset of each row (deterministic).
+    record_every : int
+        Record one sample in ``record_every`` (1 = every sample).
+    start : {"rest", "hold"}
+        ``"rest"``: drivers at 0 V at the start (the arm starts to sag until the
+        controller acts, as in the thesis's Simulink runs); ``"hold"``: the drivers
+        already hold the arm's weight.
+    extra_time_s : float
+        Time simulated after the trajectory ends [s].
+    """
+
+    plant_substeps: int = 1
+    encoder_quantisation: bool = False
+    velocity_quantisation: bool = False
+    measurement_delay_s: float = 0.0
+    seed: int = 0
+    record_every: int = 1
+    start: str = "rest"
+    extra_time_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.plant_substeps < 1:
+            raise ConfigError(f"simulation.plant_substeps must be >= 1, got {self.plant_substeps}")
+        if self.record_every < 1:
+            raise ConfigError(f"record_every must be >= 1, got {self.record_every}")
+        if self.start not in ("rest", "hold"):
+            raise ConfigError(f"start must be 'rest' or 'hold', got {self.start!r}")
+        if not (math.isfinite(self.measurement_delay_s) and self.measurement_delay_s >= 0):
+            raise ConfigError(
+                f"simulation.measurement_delay_s must be >= 0, got {self.measurement_delay_s!r}"
+            )
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, **changes: Any) -> SimOptions:
+        s = scenario.simulation
+        base = dict(
+            plant_substeps=s.plant_substeps,
+            encoder_quantisation=s.encoder_quantisation,
+            velocity_quantisation=s.velocity_quantisation,
+            measurement_delay_s=s.measurement_delay_s,
+            seed=s.seed,
+        )
+        base.update(changes)
+        return cls(**base)
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """The recorded run of one controller on a batch of plant variants.
+
+    Attributes
+    ----------
+    name : str
+        Controller name.
+    t_s : ndarray, shape (n,)
+        Times of the records [s].
+    signals : dict of str to ndarray, shape (rows, n)
+        The columns of :data:`cadel.sim._loop.RECORD` (SI).
+    reference : MotorReference
+        The reference at ``t_s`` (nominal model).
+    model : DeviceModel
+        The plant's model (first variant's load).
+    dt_s : float
+        Controller sample period [s].
+    u_max_v : float
+        Saturation of the command [V].
+    diverged : ndarray of bool, shape (rows,)
+        Rows whose state blew up (an unstable loop); their records end in NaN.
+    options : SimOptions
+    """
+
+    name: str
+    t_s: FloatArray
+    signals: dict[str, FloatArray]
+    reference: MotorReference
+    model: DeviceModel
+    dt_s: float
+    u_max_v: float
+    diverged: NDArray[np.bool_]
+    options: SimOptions
+    trajectory: Trajectory = field(repr=False, default=None)  # type: ignore[assignment]
+
+    @property
+    def rows(self) -> int:
+        return int(self.diverged.shape[0])
+
+    def __getitem__(self, name: str) -> FloatArray:
+        return self.signals[name]
+
+    def elbow_angle(self) -> FloatArray:
+        """Elbow angle of every row [rad], shape (rows, n)."""
+        return self.signals["alpha"]
+
+    def error(self, frame: str = "motor") -> FloatArray:
+        """Tracking error ``reference - actual`` in the motor (shaft) or elbow frame [rad]."""
+        if frame == "motor":
+            return self.reference.theta[None, :] - self.signals["theta"]
+        if frame == "elbow":
+            return self.reference.elbow.alpha[None, :] - self.signals["alpha"]
+        raise ConfigError(f"frame must be 'motor' or 'elbow', got {frame!r}")
+
+
+def simulate(
+    controller: LinearController,
+    plant: NonlinearPlant,
+    trajectory: Trajectory,
+    *,
+    reference_model: DeviceModel | None = None,
+    options: SimOptions | None = None,
+    batch: int | None = None,
+) -> SimResult:
+    """Simulate ``controller`` on ``plant`` along ``trajectory``.
+
+    Parameters
+    ----------
+    controller : LinearController
+        The digital controller (its sample period is the loop's).
+    plant : NonlinearPlant
+        The device; one row per load variant, or one load for a batch of ``batch``.
+    trajectory : Trajectory
+        The planned elbow motion.
+    reference_model : DeviceModel, optional
+        The model the reference and its load torque come from (the controller's
+        nominal model, default the plant's): different from the plant's for a
+        model-mismatch study.
+    options : SimOptions, optional
+    batch : int, optional
+        Number of rows (default: the plant's number of load variants).
+
+    Returns
+    -------
+    SimResult
+    """
+    opts = SimOptions() if options is None else options
+    rows = plant.batch_params if batch is None else int(batch)
+    if rows < 1:
+        raise ConfigError(f"batch must be >= 1, got {rows}")
+    ref_model = plant.model if reference_model is None else reference_model
+    if plant.n_states == 0 or not plant.coupled:
+        raise ConfigError("simulate needs a coupled device plant (the motors on the forearm)")
+    dt = controller.dt_s
+    duration = trajectory.duration_s + opts.extra_time_s
+    n_steps = int(round(duration / dt)) + 1
+    t_all = np.arange(n_steps) * dt
+    mref = trajectory.motor_reference(ref_model, t_all)
+    ref = np.ascontiguousarray(
+        np.stack([mref.theta, mref.dtheta, mref.ddtheta, mref.dddtheta, mref.load_torque], axis=1)
+    )
+    x0 = plant.initial_state(
+        rows, elbow_angle_rad=trajectory.start_angle_rad, hold=opts.start == "hold"
+    )
+    rng = np.random.default_rng(opts.seed)
+    tick = RAD_PER_TICK if opts.encoder_quantisation else 0.0
+    enc_offset = rng.uniform(-0.5, 0.5, rows) * tick if tick > 0 else np.zeros(rows)
+    vel_unit = RAD_S_PER_VELOCITY_UNIT if opts.velocity_quantisation else 0.0
+    delay = int(round(opts.measurement_delay_s / dt))
+    n_rec = (n_steps - 1) // opts.record_every + 1
+    rec = np.full((rows, n_rec, N_RECORD), np.nan)
+    h = dt / opts.plant_substeps
+    coeffs, s_mid, s_half, geo, mot, lay, load = plant.kernel_args(h)
+    Ad, Bd, C, D, Ld, umax = controller.kernel_args()
+    run_loop(
+        np.ascontiguousarray(x0), ref, n_steps, dt, opts.plant_substeps,
+        coeffs, s_mid, s_half, geo, mot, lay, load,
+        np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), np.ascontiguousarray(C),
+        np.ascontiguousarray(D), np.ascontiguousarray(Ld), float(umax),
+        bool(controller.uses_velocity), tick, vel_unit, enc_offset, delay,
+        opts.record_every, rec,
+    )
+    idx = np.arange(n_rec) * opts.record_every
+    t = t_all[idx]
+    signals = {name: rec[:, :, j] for j, name in enumerate(RECORD)}
+    diverged = ~np.all(np.isfinite(rec[:, :, 0]), axis=1)
+    return SimResult(
+        name=controller.name,
+        t_s=t,
+        signals=signals,
+        reference=_take(mref, idx),
+        model=plant.model,
+        dt_s=dt,
+        u_max_v=float(umax),
+        diverged=diverged,
+        options=opts,
+        trajectory=trajectory,
+    )
+
+
+def _take(ref: MotorReference, idx: NDArray[np.int64]) -> MotorReference:
+    from cadel.trajectory.plan import ElbowMotion
+
+    e = ref.elbow
+    return MotorReference(
+        t_s=ref.t_s[idx], theta=ref.theta[idx], dtheta=ref.dtheta[idx], ddtheta=ref.ddtheta[idx],
+        dddtheta=ref.dddtheta[idx], load_torque=ref.load_torque[idx], tension=ref.tension[idx],
+        cable_length=ref.cable_length[idx],
+        elbow=ElbowMotion(e.t_s[idx], e.alpha[idx], e.dalpha[idx], e.ddalpha[idx], e.dddalpha[idx]),
+    )

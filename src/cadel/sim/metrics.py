@@ -1,0 +1,219 @@
+"""Metrics of a run, in both frames: the motor shaft and the elbow (errata 18).
+
+Every metric has a key that names its frame and unit (``peak_error_motor_rad``,
+``peak_error_elbow_deg`` ...).  The same functions serve simulated runs and logged
+hardware sessions (:func:`metrics_from_signals` takes plain arrays).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MetricDef:
+    key: str
+    label: str
+    unit: str
+    frame: str  # "motor", "elbow", "electrical", "cable", "-"
+
+
+METRICS: tuple[MetricDef, ...] = (
+    MetricDef("stable", "stable run (finite, elbow error < 30 deg)", "", "-"),
+    MetricDef("peak_error_motor_rad", "peak tracking error", "rad", "motor"),
+    MetricDef("rms_error_motor_rad", "RMS tracking error", "rad", "motor"),
+    MetricDef("peak_error_after_1s_motor_rad", "peak error after the first second", "rad", "motor"),
+    MetricDef("peak_error_elbow_deg", "peak tracking error", "deg", "elbow"),
+    MetricDef("rms_error_elbow_deg", "RMS tracking error", "deg", "elbow"),
+    MetricDef("peak_error_after_1s_elbow_deg", "peak error after the first second", "deg", "elbow"),
+    MetricDef("max_reversal_overshoot_motor_rad", "largest overshoot at a reversal", "rad", "motor"),
+    MetricDef("max_reversal_overshoot_elbow_deg", "largest overshoot at a reversal", "deg", "elbow"),
+    MetricDef("max_settling_after_segment_s", "longest settling after a segment (1 % band)", "s", "motor"),
+    MetricDef("peak_voltage_v", "peak command voltage", "V", "electrical"),
+    MetricDef("rms_voltage_v", "RMS command voltage", "V", "electrical"),
+    MetricDef("saturated_fraction", "fraction of time saturated", "", "electrical"),
+    MetricDef("control_effort_v2s", "control effort ∫u² dt", "V²·s", "electrical"),
+    MetricDef("electrical_energy_j", "electrical energy per motor ∫u_a·i dt", "J", "electrical"),
+    MetricDef("peak_speed_motor_rad_s", "peak speed", "rad/s", "motor"),
+    MetricDef("peak_speed_elbow_deg_s", "peak speed", "deg/s", "elbow"),
+    MetricDef("peak_jerk_motor_rad_s3", "peak jerk (smoothness)", "rad/s³", "motor"),
+    MetricDef("peak_jerk_elbow_deg_s3", "peak jerk (smoothness)", "deg/s³", "elbow"),
+    MetricDef("cable_length_min_mm", "shortest cable length", "mm", "cable"),
+    MetricDef("cable_length_max_mm", "longest cable length", "mm", "cable"),
+    MetricDef("min_tension_n", "minimum cable tension", "N", "cable"),
+    MetricDef("slack", "tension below the pretension", "", "cable"),
+    MetricDef("motor_sync_delay_ms", "delay between the two motors", "ms", "motor"),
+    MetricDef("motor_disagreement_rad", "peak difference between the two motors", "rad", "motor"),
+)
+METRIC_KEYS = tuple(m.key for m in METRICS)
+#: An elbow error above this means the loop lost the arm (unstable or saturated away).
+LOST_TRACKING_DEG = 30.0
+
+
+def segment_ends(trajectory) -> list[tuple[float, float, float, float]]:  # noqa: ANN001
+    """``(t_end, t_next_start, target_rad, direction)`` of every moving segment."""
+    out = []
+    pieces = list(trajectory.pieces)
+    for j, p in enumerate(pieces):
+        c = p.coeffs
+        if all(abs(v) < 1e-15 for v in c[1:]):
+            continue  # a pause
+        q_end = float(np.polynomial.polynomial.polyval(p.duration_s, c))
+        direction = math.copysign(1.0, q_end - c[0]) if q_end != c[0] else 0.0
+        t_next = pieces[j + 1].t_end_s if j + 1 < len(pieces) and all(
+            abs(v) < 1e-15 for v in pieces[j + 1].coeffs[1:]
+        ) else p.t_end_s
+        out.append((p.t_end_s, t_next, q_end, direction))
+    return out
+
+
+def metrics_from_signals(
+    *,
+    t_s: FloatArray,
+    theta: FloatArray,
+    theta_ref: FloatArray,
+    alpha: FloatArray,
+    alpha_ref: FloatArray,
+    omega: FloatArray,
+    u: FloatArray,
+    u_max_v: float,
+    geometry,  # noqa: ANN001 - CableGeometry
+    pretension_n: float,
+    trajectory=None,  # noqa: ANN001
+    v_unsat: FloatArray | None = None,
+    u_arm: FloatArray | None = None,
+    current: FloatArray | None = None,
+    accel: FloatArray | None = None,
+    tension_min: FloatArray | None = None,
+    theta_other: FloatArray | None = None,
+) -> dict[str, float | bool]:
+    """Every metric of :data:`METRICS` from plain time series (1-D arrays, SI).
+
+    ``theta_other`` is the second motor's angle when the motors are measured
+    separately (hardware logs); without it the synchronisation metrics are NaN.
+    """
+    t = np.asarray(t_s, dtype=float)
+    ok = np.isfinite(theta) & np.isfinite(alpha)
+    stable = bool(np.all(ok))
+    out: dict[str, float | bool] = {k: math.nan for k in METRIC_KEYS}
+    out["stable"] = stable
+    if not stable:
+        n_ok = int(np.argmin(ok)) if not ok.all() else len(t)
+        t, theta, theta_ref, alpha, alpha_ref, omega, u = (
+            a[:n_ok] for a in (t, theta, theta_ref, alpha, alpha_ref, omega, u)
+        )
+        if n_ok < 3:
+            return out
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    e = theta_ref - theta
+    ea = np.degrees(alpha_ref - alpha)
+    after = t >= t[0] + 1.0
+    out["peak_error_motor_rad"] = float(np.max(np.abs(e)))
+    out["rms_error_motor_rad"] = float(np.sqrt(np.mean(e * e)))
+    out["peak_error_after_1s_motor_rad"] = float(np.max(np.abs(e[after]))) if after.any() else math.nan
+    out["peak_error_elbow_deg"] = float(np.max(np.abs(ea)))
+    if out["peak_error_elbow_deg"] > LOST_TRACKING_DEG:
+        out["stable"] = False
+    out["rms_error_elbow_deg"] = float(np.sqrt(np.mean(ea * ea)))
+    out["peak_error_after_1s_elbow_deg"] = float(np.max(np.abs(ea[after]))) if after.any() else math.nan
+    if trajectory is not None:
+        ov_m, ov_e, settle = 0.0, 0.0, 0.0
+        for t_end, t_next, target_alpha, direction in segment_ends(trajectory):
+            win = (t >= t_end) & (t <= max(t_next, t_end + dt))
+            if not win.any() or direction == 0.0:
+                continue
+            target_th = float(geometry.motor_angle(target_alpha))
+            ov_m = max(ov_m, float(np.max((theta[win] - target_th) * direction)))
+            ov_e = max(ov_e, float(np.degrees(np.max((alpha[win] - target_alpha) * direction))))
+            # settling: last time after t_end the error leaves 1 % of the segment's travel
+            seg = (t >= t_end) & (t <= t_next + 5.0) if t_next > t_end else (t >= t_end)
+            band = 0.01 * max(abs(target_th), 1e-3)
+            outside = np.nonzero(np.abs(e[seg]) > band)[0]
+            if outside.size:
+                settle = max(settle, float(t[seg][outside[-1]] - t_end + dt))
+        out["max_reversal_overshoot_motor_rad"] = max(ov_m, 0.0)
+        out["max_reversal_overshoot_elbow_deg"] = max(ov_e, 0.0)
+        out["max_settling_after_segment_s"] = settle
+    out["peak_voltage_v"] = float(np.max(np.abs(u)))
+    out["rms_voltage_v"] = float(np.sqrt(np.mean(u * u)))
+    vs = u if v_unsat is None else np.asarray(v_unsat)[: len(u)]
+    out["saturated_fraction"] = float(np.mean(np.abs(vs) > u_max_v * (1 - 1e-12)))
+    out["control_effort_v2s"] = float(np.sum(u * u) * dt)
+    if u_arm is not None and current is not None:
+        out["electrical_energy_j"] = float(np.sum(np.asarray(u_arm)[: len(u)] * np.asarray(current)[: len(u)]) * dt)
+    out["peak_speed_motor_rad_s"] = float(np.max(np.abs(omega)))
+    _, J, Ja, _ = geometry.motor_angle_derivatives(alpha)
+    dalpha = omega / J
+    out["peak_speed_elbow_deg_s"] = float(np.degrees(np.max(np.abs(dalpha))))
+    if accel is not None and len(t) > 3:
+        acc = np.asarray(accel)[: len(t)]
+        out["peak_jerk_motor_rad_s3"] = float(np.max(np.abs(np.diff(acc))) / dt)
+        ddalpha = (acc - Ja * dalpha**2) / J
+        out["peak_jerk_elbow_deg_s3"] = float(np.degrees(np.max(np.abs(np.diff(ddalpha))) / dt))
+    length = geometry.cable_length(alpha)
+    out["cable_length_min_mm"] = float(1000 * np.min(length))
+    out["cable_length_max_mm"] = float(1000 * np.max(length))
+    if tension_min is not None:
+        tm = np.asarray(tension_min)[: len(t)]
+        out["min_tension_n"] = float(np.min(tm))
+        out["slack"] = bool(np.min(tm) < pretension_n)
+    if theta_other is not None:
+        other = np.asarray(theta_other)[: len(t)]
+        out["motor_disagreement_rad"] = float(np.max(np.abs(theta - other)))
+        out["motor_sync_delay_ms"] = 1000.0 * sync_delay(theta, other, dt)
+    return out
+
+
+def sync_delay(a: FloatArray, b: FloatArray, dt_s: float, max_lag_s: float = 0.5) -> float:
+    """Delay of ``b`` behind ``a`` by cross-correlation of their speeds [s].
+
+    Sub-sample resolution from a parabola through the correlation peak.
+    """
+    da, db = np.diff(a), np.diff(b)
+    n = len(da)
+    if n < 4 or not np.any(da) or not np.any(db):
+        return 0.0
+    max_lag = max(1, min(n - 1, int(max_lag_s / dt_s)))
+    lags = np.arange(-max_lag, max_lag + 1)
+    da0, db0 = da - da.mean(), db - db.mean()
+    corr = np.array([
+        np.dot(da0[max(0, -k) : n - max(0, k)], db0[max(0, k) : n - max(0, -k)]) for k in lags
+    ])
+    i = int(np.argmax(corr))
+    shift = float(lags[i])
+    if 0 < i < len(corr) - 1:
+        y0, y1, y2 = corr[i - 1], corr[i], corr[i + 1]
+        den = y0 - 2 * y1 + y2
+        if den != 0:
+            shift += 0.5 * (y0 - y2) / den
+    return shift * dt_s
+
+
+def run_metrics(result, row: int = 0) -> dict[str, float | bool]:  # noqa: ANN001 - SimResult
+    """Metrics of one row of a :class:`~cadel.sim.engine.SimResult`."""
+    s = result.signals
+    ref = result.reference
+    return metrics_from_signals(
+        t_s=result.t_s,
+        theta=s["theta"][row],
+        theta_ref=ref.theta,
+        alpha=s["alpha"][row],
+        alpha_ref=ref.elbow.alpha,
+        omega=s["omega"][row],
+        u=s["u"][row],
+        u_max_v=result.u_max_v,
+        geometry=result.model.geometry,
+        pretension_n=result.model.pretension_n,
+        trajectory=result.trajectory,
+        v_unsat=s["v"][row],
+        u_arm=s["u_arm"][row],
+        current=s["current"][row],
+        accel=s["accel"][row],
+        tension_min=s["tension_min"][row],
+    )
