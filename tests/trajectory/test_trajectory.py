@@ -41,7 +41,6 @@ def test_via_points_are_continuous_to_the_second_derivative(durations, angles):
     q = np.array(angles[: len(times)])
     coeffs = via_point_coeffs(times, q)
     pieces = [Piece(times[j], durations[j], c, f"p{j}") for j, c in enumerate(coeffs)]
-    eps = 1e-9
     for j, tj in enumerate(times):
         v = evaluate(pieces, np.array([tj]))
         assert v[0][0] == pytest.approx(q[j], abs=1e-8)
@@ -50,9 +49,11 @@ def test_via_points_are_continuous_to_the_second_derivative(durations, angles):
             right = [np.polynomial.polynomial.polyval(0.0, pieces[j].derivative_coeffs(o)) for o in range(3)]
             np.testing.assert_allclose(left, right, atol=1e-7 * (1 + max(map(abs, left))))
     start = evaluate(pieces, np.array([0.0]))
-    end = evaluate(pieces, np.array([times[-1] - eps]))
+    last = pieces[-1]
+    end = [np.polynomial.polynomial.polyval(last.duration_s, last.derivative_coeffs(o)) for o in (1, 2)]
     assert abs(start[1][0]) < 1e-9 and abs(start[2][0]) < 1e-9
-    assert abs(end[1][0]) < 1e-6 and abs(end[2][0]) < 1e-5
+    scale = 1 + max(abs(c) for c in last.coeffs)
+    assert abs(end[0]) < 1e-9 * scale / last.duration_s and abs(end[1]) < 1e-8 * scale / last.duration_s**2
 
 
 def test_default_is_the_thesis_cycle(scenario, model):

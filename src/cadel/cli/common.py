@@ -13,8 +13,16 @@ from cadel.config import Scenario, load_scenario
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-console = Console(highlight=False)
-err_console = Console(stderr=True, highlight=False)
+def _console(stderr: bool = False) -> Console:
+    c = Console(stderr=stderr, highlight=False)
+    if not c.is_terminal:
+        # piped or captured output: wide enough for the tables, not 80 columns
+        c = Console(stderr=stderr, highlight=False, width=140)
+    return c
+
+
+console = _console()
+err_console = _console(stderr=True)
 
 
 def scenario_options(func: F) -> F:

@@ -10,6 +10,7 @@ from rich.table import Table
 
 from cadel.cli.common import console, load, scenario_options
 from cadel.config import default_scenario_text
+from cadel.config.scenario import unit_of
 from cadel.errors import ConfigError
 from cadel.io import atomic_write_text
 
@@ -60,26 +61,6 @@ def show(scenario: Path | None, overrides: tuple[str, ...]) -> None:
     console.print(table)
     if sc.overrides:
         console.print("overrides: " + ", ".join(sc.overrides))
-
-
-_SUFFIX_UNITS = {
-    "_m": "m", "_kg": "kg", "_s": "s", "_v": "V", "_a": "A", "_nm": "N·m", "_deg": "deg",
-    "_rpm": "rpm", "_hz": "Hz", "_n": "N", "_h": "H", "_ohm": "Ω", "_kg_m2": "kg·m²",
-    "_deg_s": "deg/s", "_deg_s2": "deg/s²", "_nm_s_per_rad": "N·m·s/rad", "_nm_per_a": "N·m/A",
-    "_rad_s": "rad/s",
-}
-
-
-def unit_of(key: str) -> str:
-    """The unit encoded in a key's suffix (longest match), or '' for dimensionless."""
-    name = key.split(".")[-1].split("[")[0]
-    best = ""
-    for suf, unit in _SUFFIX_UNITS.items():
-        if name.endswith(suf) and len(suf) > len(best):
-            best = suf
-    if key.endswith("overshoot"):
-        return "fraction"
-    return _SUFFIX_UNITS.get(best, "")
 
 
 def _fmt(value: object) -> str:

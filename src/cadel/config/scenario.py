@@ -159,7 +159,8 @@ def _validate_controllers(model: ScenarioModel) -> None:
 def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> None:
     """Apply ``dotted.key=value`` overrides to raw scenario data in place.
 
-    List items are addressed by index: ``trajectory.segments[1].duration_s=20``.
+    List items are addressed by index: ``trajectory.segments[1].duration_s=20``; the
+    index one past the end appends (``controllers[9]={name='x', method='pid-thesis'}``).
     """
     for item in overrides:
         key, sep, raw = item.partition("=")
@@ -183,9 +184,12 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> None:
             target = target[part]
         last = parts[-1]
         if isinstance(last, int):
-            if not isinstance(target, list) or last >= len(target):
+            if not isinstance(target, list) or last > len(target):
                 raise ConfigError(f"override {key!r}: index [{last}] does not exist")
-            target[last] = value
+            if last == len(target):
+                target.append(value)  # one past the end appends, e.g. a new controller
+            else:
+                target[last] = value
         elif isinstance(target, dict):
             target[last] = value
         else:
@@ -300,3 +304,23 @@ def _flatten(d: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]
                 yield from _flatten(x, f"{key}[{i}]")
         else:
             yield key, copy.deepcopy(v)
+
+
+_SUFFIX_UNITS = {
+    "_m": "m", "_kg": "kg", "_s": "s", "_v": "V", "_a": "A", "_nm": "N·m", "_deg": "deg",
+    "_rpm": "rpm", "_hz": "Hz", "_n": "N", "_h": "H", "_ohm": "Ω", "_kg_m2": "kg·m²",
+    "_deg_s": "deg/s", "_deg_s2": "deg/s²", "_nm_s_per_rad": "N·m·s/rad", "_nm_per_a": "N·m/A",
+    "_rad_s": "rad/s",
+}
+
+
+def unit_of(key: str) -> str:
+    """The unit encoded in a key's suffix (longest match), or '' for dimensionless."""
+    name = key.split(".")[-1].split("[")[0]
+    best = ""
+    for suf, unit in _SUFFIX_UNITS.items():
+        if name.endswith(suf) and len(suf) > len(best):
+            best = suf
+    if key.endswith("overshoot"):
+        return "fraction"
+    return _SUFFIX_UNITS.get(best, "")

@@ -44,6 +44,9 @@ if TYPE_CHECKING:
 
 FloatArray = NDArray[np.float64]
 
+#: Upper bound of a forearm + hand inertia about the elbow [kg*m^2] (5 kg at 0.45 m).
+MAX_FOREARM_INERTIA_KG_M2 = 1.0
+
 
 @dataclass(frozen=True)
 class DeviceModel:
@@ -396,6 +399,12 @@ class NonlinearPlant:
         loads = [model.load] if loads is None else list(loads)
         if not loads:
             raise ConfigError("loads must hold at least one ForearmLoad")
+        for ld in loads:
+            if ld.inertia_kg_m2 > MAX_FOREARM_INERTIA_KG_M2:
+                raise ConfigError(
+                    f"the forearm inertia {ld.inertia_kg_m2:.3g} kg*m^2 (mass * gyration radius^2) "
+                    f"exceeds {MAX_FOREARM_INERTIA_KG_M2} kg*m^2, beyond any human forearm"
+                )
         self._loads = loads
         self._mass = np.array([ld.mass_kg for ld in loads])
         self._lc = np.array([ld.com_distance_m for ld in loads])
@@ -410,6 +419,7 @@ class NonlinearPlant:
         self._i_nom = i_nom
         self._cache: dict[tuple[float, int], tuple[FloatArray, ...]] = {}
         self._params: tuple | None = None
+        self._rhs: tuple[FloatArray, FloatArray] | None = None
 
     # -- layout --------------------------------------------------------------------------
     @property
@@ -549,7 +559,9 @@ class NonlinearPlant:
         lo, hi = m.geometry.monotone_range_rad
         a = np.linspace(lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo), 400)
         _, J, _, _ = m.geometry.motor_angle_derivatives(a)
-        i_max = mot_per_dof * m.motor.inertia_kg_m2 + float(self._ie.max()) / float(np.min(J)) ** 2
+        # a bound that does not depend on the batch's loads, so that every batch uses the
+        # same fit and a row equals its single run bit for bit
+        i_max = mot_per_dof * m.motor.inertia_kg_m2 + MAX_FOREARM_INERTIA_KG_M2 / float(np.min(J)) ** 2
         return 1.0 / i_max, s_hi
 
     def discretise(self, dt_s: float) -> tuple[FloatArray, float, float]:
@@ -681,8 +693,11 @@ class NonlinearPlant:
         u = self._as_input(u_v, x.shape[0])
         # the electrical and driver rows are linear (any inertia); the omega rows are the
         # full acceleration of the kernel
-        A, B, _ = self._matrices(0.0)
-        dx = x @ A.T + u @ B.T
+        if self._rhs is None:
+            A, B, _ = self._matrices(0.0)
+            self._rhs = (A.T.copy(), B.T.copy())
+        At, Bt = self._rhs
+        dx = x @ At + u @ Bt
         dx[:, self._lay.omega] = self.acceleration(x, u)
         return dx
 

@@ -15,10 +15,10 @@ from matplotlib.figure import Figure  # noqa: E402
 from cadel.io import atomic_write_bytes  # noqa: E402
 
 
-def save_figure(fig: Figure, path: str | Path, dpi: int = 120) -> Path:
-    """Save a figure as PNG atomically and close it."""
+def save_figure(fig: Figure, path: str | Path, dpi: int = 100) -> Path:
+    """Save a figure as PNG atomically and close it (lay it out first: no tight bbox pass)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
     return Path(path)
@@ -29,7 +29,7 @@ def plan_figures(ref, model) -> dict[str, Figure]:  # noqa: ANN001 - MotorRefere
     t = ref.t_s
     figs: dict[str, Figure] = {}
 
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True, layout="constrained")
     ax[0].plot(t, np.degrees(ref.elbow.alpha))
     lo, hi = np.degrees(model.range_of_motion_rad)
     for v in (lo, hi):
@@ -49,7 +49,7 @@ def plan_figures(ref, model) -> dict[str, Figure]:  # noqa: ANN001 - MotorRefere
     ax[2].set_xlabel("time [s]")
     figs["elbow_angle"] = fig
 
-    fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True, layout="constrained")
     ax[0].plot(t, ref.theta)
     ax[0].set_ylabel("motor angle θ [rad]")
     ax[0].set_title("motor-shaft reference (winding positive)")
@@ -58,14 +58,14 @@ def plan_figures(ref, model) -> dict[str, Figure]:  # noqa: ANN001 - MotorRefere
     ax[1].set_xlabel("time [s]")
     figs["motor_angle"] = fig
 
-    fig, ax = plt.subplots(figsize=(8, 3.5))
+    fig, ax = plt.subplots(figsize=(8, 3.5), layout="constrained")
     ax.plot(t, 1000 * ref.cable_length)
     ax.set_ylabel("cable length l [mm]")
     ax.set_xlabel("time [s]")
     ax.set_title("cable length from exit point to anchor")
     figs["cable_length"] = fig
 
-    fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True, layout="constrained")
     ax[0].plot(t, ref.tension)
     ax[0].axhline(model.pretension_n, color="r", ls="--", lw=0.8, label="pretension")
     ax[0].set_ylabel("cable tension [N]")

@@ -1,0 +1,78 @@
+"""``cadel design``: design the scenario's controllers and analyse them on the linear loop."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import click
+from rich.table import Table
+
+from cadel.cli.common import console, load, out_option, scenario_options
+from cadel.io import atomic_directory
+
+
+def _f(v: object, digits: int = 4) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return "–" if not math.isfinite(v) else f"{v:.{digits}g}"
+    return str(v)
+
+
+@click.command()
+@scenario_options
+@out_option("cadel-out/design")
+def design(scenario: Path | None, overrides: tuple[str, ...], out_dir: Path) -> None:
+    """Design every controller of SCENARIO and analyse it on the linearised loop.
+
+    Prints, per controller: gains, closed-loop poles, gain and phase margins, and the
+    linear step response (settling time, overshoot) against the specification
+    [specs]; writes Bode and step figures.  Methods: pid-thesis, pid-frequency,
+    pid-polynomial, pd-gravity, servo-poles-thesis, servo-poles-spec,
+    servo-poles-polynomial, servo-poles-explicit, servo-lqr-thesis, servo-lqr-bryson,
+    servo-lqr-explicit; any of them with feedforward = true and/or
+    gravity_compensation = true.
+
+    \b
+    Example:
+      cadel design --set specs.settling_time_s=0.2
+    """
+    from cadel.control.analysis import analyse, bode_figure, step_figure
+    from cadel.model import DeviceModel
+    from cadel.report.figures import save_figure
+    from cadel.sim.study import design_all
+
+    sc = load(scenario, overrides)
+    model = DeviceModel.from_scenario(sc)
+    designs = design_all(sc, model)
+    plant = model.linearise()
+    analyses = [analyse(d, plant) for d in designs]
+    spec = sc.specs
+    for d, a in zip(designs, analyses):
+        r = a.row()
+        t = Table(title=f"{d.name}  ({d.method})", show_header=False, title_justify="left")
+        t.add_column("quantity")
+        t.add_column("value")
+        t.add_row("gains", str(r["gains"]))
+        t.add_row("closed-loop poles", str(r["poles"]))
+        t.add_row("stable (linear loop)", "yes" if r["stable"] else "[bold red]NO[/]")
+        t.add_row("gain margin", f"{_f(r['gain_margin_db'])} dB")
+        t.add_row("phase margin", f"{_f(r['phase_margin_deg'])} deg at {_f(r['crossover_rad_s'])} rad/s")
+        ts, mp = r.get("settling_time_s"), r.get("overshoot")
+        ok_t = isinstance(ts, float) and ts <= spec.settling_time_s
+        ok_m = isinstance(mp, float) and mp <= spec.overshoot + 1e-9
+        t.add_row("settling time (5 %)", f"{_f(ts)} s vs spec {spec.settling_time_s:g} s: "
+                  + ("[green]met[/]" if ok_t else "[red]missed[/]"))
+        mp_txt = f"{100 * mp:.3g} %" if isinstance(mp, float) and math.isfinite(mp) else "–"
+        t.add_row("overshoot", f"{mp_txt} vs spec {100 * spec.overshoot:g} %: "
+                  + ("[green]met[/]" if ok_m else "[red]missed[/]"))
+        console.print(t)
+
+    def fill(tmp: Path) -> None:
+        for d in designs:
+            save_figure(bode_figure(d, plant), tmp / f"{d.name}_bode.png")
+            save_figure(step_figure(d, plant), tmp / f"{d.name}_step.png")
+
+    atomic_directory(out_dir, fill)
+    console.print(f"figures written to {out_dir}/")

@@ -1,0 +1,170 @@
+"""One self-contained HTML report: figures embedded, every parameter listed, metrics tables.
+
+It opens from disk in any browser, with no server and no network (no external CSS,
+fonts or scripts).
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import html
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from cadel import __version__
+from cadel.config.scenario import unit_of
+from cadel.sim.metrics import METRICS
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
+h1{font-size:1.6em} h2{margin-top:2em;border-bottom:1px solid #ccc;padding-bottom:.2em}
+table{border-collapse:collapse;margin:1em 0;font-size:.85em}
+th,td{border:1px solid #ccc;padding:.3em .6em;text-align:right}
+th{background:#f3f3f3} td.l,th.l{text-align:left}
+tr.bad td{background:#fde8e8}
+figure{margin:1.5em 0} figure img{max-width:100%;border:1px solid #ddd}
+figcaption{font-size:.9em;color:#555}
+.note{background:#f6f8fa;border-left:4px solid #888;padding:.6em 1em}
+code{background:#f3f3f3;padding:0 .2em}
+"""
+
+KEY_COLUMNS = (
+    "stable", "peak_error_motor_rad", "rms_error_motor_rad", "peak_error_elbow_deg",
+    "rms_error_elbow_deg", "peak_error_after_1s_elbow_deg", "max_reversal_overshoot_elbow_deg",
+    "peak_voltage_v", "saturated_fraction", "min_tension_n", "peak_jerk_elbow_deg_s3",
+)
+
+
+def fmt(v: Any) -> str:
+    """A metric value for a table cell."""
+    if isinstance(v, bool):
+        return "yes" if v else "NO"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "–"
+        return f"{v:.4g}"
+    return html.escape(str(v))
+
+
+def _img(path: Path) -> str:
+    data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
+    return f"data:image/png;base64,{data}"
+
+
+def _metric_table(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> str:
+    defs = {m.key: m for m in METRICS}
+    head = "".join(
+        f"<th>{html.escape(defs[k].label)}<br><small>{html.escape(defs[k].frame)}"
+        f"{' [' + html.escape(defs[k].unit) + ']' if defs[k].unit else ''}</small></th>"
+        for k in keys
+    )
+    body = []
+    for r in rows:
+        cls = ' class="bad"' if not r.get("stable", True) else ""
+        cells = "".join(f"<td>{fmt(r.get(k))}</td>" for k in keys)
+        body.append(f"<tr{cls}><td class=l>{html.escape(r['controller'])}</td>"
+                    f"<td class=l>{html.escape(r['method'])}</td>{cells}</tr>")
+    return (f"<table><tr><th class=l>controller</th><th class=l>method</th>{head}</tr>"
+            + "".join(body) + "</table>")
+
+
+def ranking(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Stable runs ordered by peak elbow error (the patient's frame), then RMS."""
+    ok = [r for r in rows if r.get("stable")]
+    return sorted(ok, key=lambda r: (r["peak_error_elbow_deg"], r["rms_error_elbow_deg"]))
+
+
+def html_report(
+    *,
+    title: str,
+    scenario,  # noqa: ANN001
+    rows: Sequence[dict[str, Any]],
+    figures: Sequence[tuple[str, Path]],
+    designs: Sequence[Any] = (),
+    trajectory=None,  # noqa: ANN001
+    notes: Sequence[str] = (),
+) -> str:
+    """The report as one HTML string."""
+    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    parts = [
+        "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>",
+        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+        f"<p>scenario <code>{html.escape(scenario.source)}</code>"
+        + (f" with overrides <code>{html.escape(', '.join(scenario.overrides))}</code>" if scenario.overrides else "")
+        + f"; cadel {__version__}; {now}"
+        + (f"; cycle {trajectory.duration_s:g} s" if trajectory is not None else "")
+        + "</p>",
+    ]
+    for n in notes:
+        parts.append(f"<p class=note>{html.escape(n)}</p>")
+    best = ranking(rows)
+    if best:
+        b = best[0]
+        parts.append(
+            "<p class=note><b>Which controller is best?</b> Ranked by the peak elbow-angle "
+            f"error (the patient's frame): <b>{html.escape(b['controller'])}</b> "
+            f"({fmt(b['peak_error_elbow_deg'])} deg peak, {fmt(b['rms_error_elbow_deg'])} deg RMS, "
+            f"{fmt(b['peak_voltage_v'])} V peak). Order: "
+            + ", ".join(html.escape(r["controller"]) for r in best)
+            + ".</p>"
+        )
+    unstable = [r["controller"] for r in rows if not r.get("stable")]
+    if unstable:
+        parts.append("<p class=note>Unstable or lost tracking: " + html.escape(", ".join(unstable)) + "</p>")
+    parts.append("<h2>Metrics</h2><p>Errors are reference − actual; the motor frame is the "
+                 "output shaft (winding positive), the elbow frame the forearm angle.</p>")
+    parts.append(_metric_table(rows, KEY_COLUMNS))
+    parts.append("<details><summary>all metrics</summary>")
+    parts.append(_metric_table(rows, [m.key for m in METRICS]))
+    parts.append("</details>")
+    if designs:
+        parts.append("<h2>Designs</h2>")
+        parts.append(_design_table(designs))
+    parts.append("<h2>Figures</h2>")
+    for caption, path in figures:
+        parts.append(f'<figure><img alt="{html.escape(caption)}" src="{_img(path)}">'
+                     f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+    parts.append("<h2>Scenario</h2><table><tr><th class=l>setting</th><th>value</th><th class=l>unit</th></tr>")
+    for key, value in scenario.flat_items():
+        parts.append(f"<tr><td class=l>{html.escape(key)}</td><td>{fmt(value)}</td>"
+                     f"<td class=l>{html.escape(unit_of(key))}</td></tr>")
+    parts.append("</table>")
+    if scenario.controllers:
+        parts.append("<h3>controllers</h3><table><tr><th class=l>name</th><th class=l>parameters</th></tr>")
+        for c in scenario.controllers:
+            params = ", ".join(f"{k} = {v}" for k, v in c.items() if k != "name")
+            parts.append(f"<tr><td class=l>{html.escape(str(c.get('name')))}</td><td class=l>{html.escape(params)}</td></tr>")
+        parts.append("</table>")
+    # a few lines of inline script (no network) that record, once the page has loaded,
+    # how many figures decoded: lets a headless-browser test check the report
+    parts.append(
+        "<script>window.addEventListener('load',function(){var im=document.images,n=0;"
+        "for(var i=0;i<im.length;i++){if(im[i].complete&&im[i].naturalWidth>0)n++;}"
+        "document.body.setAttribute('data-figures',im.length);"
+        "document.body.setAttribute('data-figures-loaded',n);});</script>"
+    )
+    parts.append("</body></html>\n")
+    return "\n".join(parts)
+
+
+def _design_table(designs: Sequence[Any]) -> str:
+    from cadel.control.analysis import analyse
+
+    head = "<tr><th class=l>controller</th><th class=l>gains</th><th class=l>closed-loop poles (linear)</th><th>GM [dB]</th><th>PM [deg]</th></tr>"
+    body = []
+    for d in designs:
+        try:
+            r = analyse(d).row()
+        except Exception as err:  # noqa: BLE001 - a report must not fail on one analysis
+            body.append(f"<tr><td class=l>{html.escape(d.name)}</td><td class=l colspan=4>analysis failed: {html.escape(str(err))}</td></tr>")
+            continue
+        body.append(
+            f"<tr><td class=l>{html.escape(d.name)}</td><td class=l>{html.escape(str(r['gains']))}</td>"
+            f"<td class=l>{html.escape(str(r['poles']))}</td><td>{fmt(r['gain_margin_db'])}</td>"
+            f"<td>{fmt(r['phase_margin_deg'])}</td></tr>"
+        )
+    return "<table>" + head + "".join(body) + "</table>"

@@ -1,0 +1,135 @@
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from cadel.control.base import Measurement, Reference
+from cadel.model import NonlinearPlant
+from cadel.sim.engine import SimOptions, simulate
+from cadel.sim.metrics import run_metrics
+from cadel.sim.study import design_all, run_scenario
+from cadel.trajectory import plan_trajectory
+from cadel.units import RAD_PER_TICK
+
+
+@pytest.fixture(scope="module")
+def setup(scenario, model):
+    traj = plan_trajectory(scenario, model)
+    designs = {d.name: d for d in design_all(scenario, model)}
+    return traj, designs
+
+
+def test_engine_agrees_with_tight_radau_reference_of_the_same_sampled_loop(model, setup):
+    # the same sampled-data loop: the plant integrated between samples by Radau
+    # (rtol 1e-10), the controller updated at each sample with the held voltage
+    traj, designs = setup
+    d = designs["pid-thesis"]
+    plant = NonlinearPlant(model)
+    res = simulate(d.controller, plant, traj)
+    n = 1000  # the first second: the start transient, the largest and fastest errors
+    t = np.arange(n + 1) * d.controller.dt_s
+    ref = traj.motor_reference(model, t)
+    ctrl = d.controller
+    ctrl.reset(1)
+    x = plant.initial_state(1, elbow_angle_rad=traj.start_angle_rad)[0]
+    worst = 0.0
+    for k in range(n):
+        r = Reference(*(a[k : k + 1] for a in (ref.theta, ref.dtheta, ref.ddtheta, ref.dddtheta, ref.load_torque)))
+        u = ctrl.step(Measurement(np.array([x[0]])), r)
+        uu = np.array([[u[0], u[0]]])
+        sol = solve_ivp(lambda _t, y: plant.derivatives(y[None, :], uu)[0], (0.0, ctrl.dt_s), x,
+                        method="Radau", rtol=1e-10, atol=1e-12)
+        x = sol.y[:, -1]
+        worst = max(worst, abs(x[0] - res.signals["theta"][0, k + 1]))
+        assert res.signals["u"][0, k] == pytest.approx(u[0], abs=1e-6)
+    assert worst < 1e-6
+
+
+def test_a_batch_equals_single_runs_bit_for_bit(model, setup):
+    traj, designs = setup
+    ctrl = designs["poles-spec+ff"].controller
+    heavy = model.with_load(mass_kg=2.1).load
+    batch = simulate(ctrl, NonlinearPlant(model, loads=[model.load, heavy, model.load, model.load]), traj)
+    one = simulate(ctrl, NonlinearPlant(model), traj)
+    one_heavy = simulate(ctrl, NonlinearPlant(model, loads=[heavy]), traj)
+    for name, sig in batch.signals.items():
+        np.testing.assert_array_equal(sig[0], one.signals[name][0], err_msg=name)
+        np.testing.assert_array_equal(sig[2], one.signals[name][0], err_msg=name)
+        np.testing.assert_array_equal(sig[1], one_heavy.signals[name][0], err_msg=name)
+    assert not np.array_equal(batch.signals["u"][1], batch.signals["u"][0])
+    same = simulate(ctrl, NonlinearPlant(model), traj, batch=3)
+    np.testing.assert_array_equal(same.signals["theta"][1], one.signals["theta"][0])
+
+
+def test_runs_are_deterministic_for_a_seed(model, setup):
+    traj, designs = setup
+    ctrl = designs["pid-spec"].controller
+    opts = SimOptions(encoder_quantisation=True, seed=7)
+    a = simulate(ctrl, NonlinearPlant(model), traj, options=opts, batch=2)
+    b = simulate(ctrl, NonlinearPlant(model), traj, options=opts, batch=2)
+    np.testing.assert_array_equal(a.signals["theta"], b.signals["theta"])
+    c = simulate(ctrl, NonlinearPlant(model), traj, options=SimOptions(encoder_quantisation=True, seed=8), batch=2)
+    assert not np.array_equal(a.signals["theta"], c.signals["theta"])
+
+
+def test_encoder_quantisation_produces_errors_of_the_expected_size(model, setup):
+    traj, designs = setup
+    ctrl = designs["pid-spec+ff"].controller
+    clean = simulate(ctrl, NonlinearPlant(model), traj)
+    q = simulate(ctrl, NonlinearPlant(model), traj, options=SimOptions(encoder_quantisation=True))
+    meas_err = q.signals["theta_meas"][0] - q.signals["theta"][0]
+    # the measurement error is uniform within half a tick: bounded, std = tick / sqrt(12)
+    assert np.max(np.abs(meas_err)) <= RAD_PER_TICK / 2 * (1 + 1e-9)
+    assert np.std(meas_err) == pytest.approx(RAD_PER_TICK / np.sqrt(12), rel=0.15)
+    # the tracking error grows to the order of a tick, no more
+    e_clean = np.max(np.abs(clean.error("motor")[0]))
+    e_q = np.max(np.abs(q.error("motor")[0]))
+    assert e_clean < 0.2 * RAD_PER_TICK < e_q < 3 * RAD_PER_TICK
+
+
+def test_measurement_delay_shifts_the_measurement(model, setup):
+    traj, designs = setup
+    ctrl = designs["pid-spec"].controller
+    r = simulate(ctrl, NonlinearPlant(model), traj, options=SimOptions(measurement_delay_s=0.003))
+    th, meas = r.signals["theta"][0], r.signals["theta_meas"][0]
+    np.testing.assert_array_equal(meas[3:], th[:-3])
+
+
+def test_an_unstable_design_is_reported_not_raised(scenario):
+    # the PID designed for a continuous loop at w_gc = 29 rad/s, sampled at 10 Hz: the
+    # hold's delay destroys the phase margin and the sampled loop is unstable
+    sc = scenario.with_overrides(["simulation.controller_rate_hz=10"])
+    _, outcomes = run_scenario(sc, ["pid-spec", "poles-spec+ff"])
+    by = {o.designed.name: o for o in outcomes}
+    assert by["pid-spec"].metrics["stable"] is False
+    assert by["poles-spec+ff"].metrics["stable"] in (True, False)  # reported either way, no crash
+    from cadel.cli.simulate_cmd import metrics_table
+    from cadel.report.simulation import metrics_rows
+    from rich.console import Console
+
+    con = Console(width=160, record=True)
+    con.print(metrics_table(metrics_rows(outcomes), "t"))
+    assert "UNSTABLE" in con.export_text()
+
+
+def test_a_saturating_scenario_shows_saturation(scenario):
+    sc = scenario.with_overrides([
+        "trajectory.segments[0].duration_s=4.0", "patient.forearm_mass_kg=2.5",
+    ])
+    _, outcomes = run_scenario(sc, ["pid-thesis", "pid-spec+ff"])
+    for o in outcomes:
+        m = o.metrics
+        assert m["saturated_fraction"] > 0.01
+        assert m["peak_voltage_v"] == pytest.approx(12.0)
+        assert m["stable"] is True
+
+
+def test_anti_windup_and_metrics_in_both_frames(setup, model):
+    traj, designs = setup
+    r = simulate(designs["pid-thesis"].controller, NonlinearPlant(model), traj)
+    m = run_metrics(r)
+    # the elbow error is the motor error divided by J = dtheta/dalpha (errata 18)
+    J = model.geometry.motor_angle_derivatives(r.reference.elbow.alpha)[1]
+    ratio = np.radians(m["peak_error_elbow_deg"]) / m["peak_error_motor_rad"]
+    assert 1 / J.max() * 0.8 < ratio < 1 / J.min() * 1.2
+    assert m["min_tension_n"] > model.pretension_n and m["slack"] is False
+    assert m["cable_length_min_mm"] == pytest.approx(1000 * model.geometry.cable_length(np.radians(60)), rel=1e-3)
