@@ -70,6 +70,9 @@ class PlantPhysics:
         self.x = self.plant.initial_state(batch=1, elbow_angle_rad=elbow_angle_rad) if coupled \
             else self.plant.initial_state(batch=1)
         self._u = np.zeros((1, n_motors))
+        # compile (or load from the cache) the plant kernels now, before the emulator
+        # answers its first packet: a first-use compile would exceed the SDK's timeout
+        self.plant.step(self.x, self._u, 1e-3)
         self._out = self.plant.outputs(self.x, self._u)
 
     def step(self, voltage_ccw_v: Sequence[float], dt_s: float) -> None:
