@@ -35,3 +35,20 @@ def test_plan_writes_figures(tmp_path):
         data = (out / f"{name}.png").read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
     assert not list(tmp_path.glob(".plan.partial-*"))
+
+
+def test_design_prints_a_table_per_controller(tmp_path):
+    out = tmp_path / "design"
+    r = subprocess.run([sys.executable, "-m", "cadel.cli.main", "design", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    for name in ("pid-thesis", "poles-thesis", "lqr-thesis", "pid-spec", "poles-spec", "lqr-bryson",
+                 "pd-gravity", "pid-spec+ff"):
+        assert f"{name}  (" in r.stdout
+        assert (out / f"{name}_bode.png").exists() and (out / f"{name}_step.png").exists()
+    assert "Kp=11.778 Ki=199.72 Kd=0.17364" in r.stdout
+    assert r.stdout.count("phase margin") == 10
+    assert r.stdout.count("linear step vs spec") == 10
+    pd = r.stdout[r.stdout.index("pd-gravity  ("):]
+    pd = pd[: pd.index("└")]
+    assert "0.15 s: met" in pd  # the type-1 PD settles within the specification

@@ -133,3 +133,28 @@ def test_anti_windup_and_metrics_in_both_frames(setup, model):
     assert 1 / J.max() * 0.8 < ratio < 1 / J.min() * 1.2
     assert m["min_tension_n"] > model.pretension_n and m["slack"] is False
     assert m["cable_length_min_mm"] == pytest.approx(1000 * model.geometry.cable_length(np.radians(60)), rel=1e-3)
+
+
+def test_continuous_controller_option_converges_to_the_continuous_loop(model, setup):
+    from cadel.sim.reference import continuous_closed_loop as closed_loop_rhs
+
+    traj, designs = setup
+    ctrl = designs["pid-spec+ff"].controller
+    plant = NonlinearPlant(model)
+    T = 0.5
+
+    def ref_fn(t):
+        r = traj.motor_reference(model, np.array([t]))
+        return np.array([r.theta[0], r.dtheta[0], r.ddtheta[0], r.dddtheta[0], r.load_torque[0]])
+
+    x0 = plant.initial_state(1, elbow_angle_rad=traj.start_angle_rad)[0]
+    z0 = np.concatenate([x0, np.zeros(ctrl.n_states)])
+    t = np.arange(int(T / 1e-3) + 1) * 1e-3
+    sol = solve_ivp(closed_loop_rhs(plant, ctrl, ref_fn), (0, T), z0, method="Radau", rtol=1e-10, atol=1e-12, t_eval=t)
+    errs = []
+    for sub in (2, 8):
+        r = simulate(ctrl, plant, traj, options=SimOptions(plant_substeps=sub, continuous_controller=True))
+        errs.append(np.max(np.abs(r.signals["theta"][0][: len(t)] - sol.y[0])))
+    sampled = simulate(ctrl, plant, traj)
+    err_sampled = np.max(np.abs(sampled.signals["theta"][0][: len(t)] - sol.y[0]))
+    assert errs[1] < errs[0] / 2.5 and errs[1] < err_sampled / 4

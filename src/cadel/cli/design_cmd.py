@@ -20,6 +20,15 @@ def _f(v: object, digits: int = 4) -> str:
     return str(v)
 
 
+def _miss(ts: object, ts_spec: float, mp: object, mp_spec: float) -> str:
+    out = []
+    if isinstance(ts, float) and math.isfinite(ts) and ts > ts_spec:
+        out.append(f"t_s +{ts - ts_spec:.3g} s ({ts / ts_spec:.2g}x)")
+    if isinstance(mp, float) and math.isfinite(mp) and mp > mp_spec:
+        out.append(f"Mp +{100 * (mp - mp_spec):.3g} points")
+    return ", ".join(out) or "no settled step response (see the figures)"
+
+
 @click.command()
 @scenario_options
 @out_option("cadel-out/design")
@@ -59,7 +68,9 @@ def design(scenario: Path | None, overrides: tuple[str, ...], out_dir: Path) -> 
         t.add_row("stable (linear loop)", "yes" if r["stable"] else "[bold red]NO[/]")
         t.add_row("gain margin", f"{_f(r['gain_margin_db'])} dB")
         t.add_row("phase margin", f"{_f(r['phase_margin_deg'])} deg at {_f(r['crossover_rad_s'])} rad/s")
-        ts, mp = r.get("settling_time_s"), r.get("overshoot")
+        ts = r.get("settling_time_s")
+        mp = r.get("overshoot_pct")
+        mp = mp / 100.0 if isinstance(mp, float) else mp
         ok_t = isinstance(ts, float) and ts <= spec.settling_time_s
         ok_m = isinstance(mp, float) and mp <= spec.overshoot + 1e-9
         t.add_row("settling time (5 %)", f"{_f(ts)} s vs spec {spec.settling_time_s:g} s: "
@@ -67,6 +78,8 @@ def design(scenario: Path | None, overrides: tuple[str, ...], out_dir: Path) -> 
         mp_txt = f"{100 * mp:.3g} %" if isinstance(mp, float) and math.isfinite(mp) else "–"
         t.add_row("overshoot", f"{mp_txt} vs spec {100 * spec.overshoot:g} %: "
                   + ("[green]met[/]" if ok_m else "[red]missed[/]"))
+        t.add_row("linear step vs spec", "[green]meets both[/]" if ok_t and ok_m else (
+            f"misses by {_miss(ts, spec.settling_time_s, mp, spec.overshoot)}"))
         console.print(t)
 
     def fill(tmp: Path) -> None:

@@ -22,6 +22,9 @@ _COMMANDS: tuple[tuple[str, str], ...] = (
     ("cadel.cli.design_cmd", "design"),
     ("cadel.cli.simulate_cmd", "simulate"),
     ("cadel.cli.emulate_cmd", "emulate"),
+    ("cadel.cli.run_cmd", "run"),
+    ("cadel.cli.log_cmd", "log"),
+    ("cadel.cli.report_cmd", "report"),
 )
 
 

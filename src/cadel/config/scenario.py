@@ -70,6 +70,10 @@ class Scenario:
         return self.model.simulation
 
     @property
+    def session(self):  # noqa: ANN201
+        return self.model.session
+
+    @property
     def controllers(self) -> tuple[dict[str, Any], ...]:
         return self.model.controllers
 

@@ -160,6 +160,89 @@ class SimulationSection(_Section):
     plant_overrides: tuple[str, ...] = ()
 
 
+class SessionSafetySection(_Section):
+    """Thresholds of the safety monitors of ``cadel run`` (each stop names its reason)."""
+
+    #: Allowed excursion of the estimated elbow angle beyond the patient's range [deg].
+    range_margin_deg: float = Field(3.0, ge=0, le=20)
+    #: Stop when the elbow speed exceeds this multiple of patient.max_speed_deg_s.
+    speed_limit_factor: float = Field(1.5, ge=1.0, le=10.0)
+    #: Largest tracking error of the elbow angle [deg].
+    max_tracking_error_deg: float = Field(10.0, gt=0, le=90)
+    #: Largest difference between the two motors' angles (output shaft) [deg].
+    max_motor_disagreement_deg: float = Field(90.0, gt=0)
+    #: Input voltage window [V] (the XL430 accepts 6.5-12 V; 12 V supply nominal).
+    min_input_voltage_v: float = Field(9.5, ge=0)
+    max_input_voltage_v: float = Field(13.0, gt=0)
+    #: Highest servo temperature [degC] (the servo's own limit is 72 degC).
+    max_temperature_c: float = Field(65.0, gt=0, le=100)
+    #: Consecutive failed bus transactions that count as a communication failure.
+    max_failed_transactions: int = Field(3, ge=1, le=1000)
+    #: A control period longer than this multiple of the nominal period is an overrun.
+    overrun_factor: float = Field(5.0, gt=1.0)
+
+    @model_validator(mode="after")
+    def _voltage_window(self) -> SessionSafetySection:
+        if not self.min_input_voltage_v < self.max_input_voltage_v:
+            raise ValueError(
+                f"session.safety.min_input_voltage_v must be < max_input_voltage_v "
+                f"({self.max_input_voltage_v}), got {self.min_input_voltage_v}"
+            )
+        return self
+
+
+class SessionSection(_Section):
+    """How ``cadel run`` drives the motors (the hardware session)."""
+
+    mode: Literal["pwm", "position-stream", "profile"] = "pwm"
+    #: Name of one of the scenario's [[controllers]]; "" = the first one.  In
+    #: position-stream mode it must be a PID design (its gains go into the servos).
+    controller: str = ""
+    #: Host control-loop rate [Hz] (pwm and position-stream; profile mode polls at it).
+    rate_hz: float = Field(100.0, gt=0, le=2000)
+    #: Therapy cycles (repetitions of the planned trajectory) per session.
+    cycles: int = Field(1, ge=1, le=10000)
+    #: What the motors do after the session or a safety stop: "torque-off" or "hold".
+    stop: Literal["torque-off", "hold"] = "torque-off"
+    #: Duration of the controlled stop before torque off / hold [s].
+    stop_duration_s: float = Field(0.2, ge=0, le=5)
+    #: Folder of the session logs.
+    log_dir: str = "cadel-out/sessions"
+    #: Serial port of the servos; "" = cadel's emulator (coupled, wire timing).
+    port: str = ""
+    baud: int = 1_000_000
+    #: Servo IDs, one per motor, in the order of device.motor_mounting.
+    ids: tuple[int, ...] = (1, 2)
+    #: Present Position [tick] of each servo at motor angle 0 (the elbow at
+    #: device.cable.zero_elbow_angle_deg); [] = the position read at the session start.
+    zero_ticks: tuple[int, ...] = ()
+    #: Largest start-pose error that is homed by a slow move [deg of elbow angle];
+    #: beyond it the session refuses to start.
+    max_homing_deg: float = Field(30.0, ge=0, le=180)
+    #: Peak elbow speed of the homing and return moves [deg/s].
+    homing_speed_deg_s: float = Field(10.0, gt=0)
+    #: Bus Watchdog [s] (20 ms steps, 0.02-2.54 s): the servos stop if the host falls silent.
+    watchdog_s: float = Field(0.1, ge=0.02, le=2.54)
+    #: PWM Limit as a fraction of full duty (also bounds every controller command).
+    pwm_limit: float = Field(1.0, gt=0, le=1.0)
+    safety: SessionSafetySection = SessionSafetySection()
+
+    @field_validator("ids")
+    @classmethod
+    def _ids(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        if not v or len(set(v)) != len(v) or any(not 0 <= i <= 252 for i in v):
+            raise ValueError(f"must be distinct servo IDs 0..252, got {list(v)}")
+        return v
+
+    @field_validator("baud")
+    @classmethod
+    def _baud(cls, v: int) -> int:
+        rates = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000)
+        if v not in rates:
+            raise ValueError(f"must be an XL430 baud rate the SDK can set {list(rates)}, got {v}")
+        return v
+
+
 class ScenarioModel(_Section):
     """The whole scenario file as read (edge units)."""
 
@@ -169,7 +252,7 @@ class ScenarioModel(_Section):
     specs: SpecsSection = SpecsSection()
     controllers: tuple[dict[str, Any], ...] = ()
     simulation: SimulationSection = SimulationSection()
-    session: dict[str, Any] = Field(default_factory=dict)
+    session: SessionSection = SessionSection()
 
     @model_validator(mode="after")
     def _cross_checks(self) -> ScenarioModel:
@@ -189,6 +272,22 @@ class ScenarioModel(_Section):
             raise ValueError(
                 f"device.cable.zero_elbow_angle_deg must lie in the patient's range of motion "
                 f"[{lo}, {hi}], got {z}"
+            )
+        ses = self.session
+        if len(ses.ids) != self.device.n_motors:
+            raise ValueError(
+                f"session.ids must list one servo ID per motor ({self.device.n_motors}), "
+                f"got {list(ses.ids)}"
+            )
+        if ses.zero_ticks and len(ses.zero_ticks) != self.device.n_motors:
+            raise ValueError(
+                f"session.zero_ticks must be [] or list one tick per motor ({self.device.n_motors}), "
+                f"got {list(ses.zero_ticks)}"
+            )
+        if ses.controller and ses.controller not in names:
+            raise ValueError(
+                f"session.controller must name one of the scenario's controllers "
+                f"{[n for n in names if n]}, got {ses.controller!r}"
             )
         if not math.isfinite(z):
             raise ValueError("device.cable.zero_elbow_angle_deg must be finite")

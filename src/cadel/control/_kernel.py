@@ -14,7 +14,7 @@ import numpy as np
 _NB = {"cache": True, "nogil": True}
 
 
-@numba.njit(**_NB)
+@numba.njit(**{**_NB, "inline": "always"})
 def controller_step_row(
     x: np.ndarray, w: np.ndarray, Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray,
     D: np.ndarray, Ld: np.ndarray, u_max: float, x_next: np.ndarray,

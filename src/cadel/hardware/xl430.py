@@ -412,3 +412,89 @@ def position_d_gain_from_table(value: int) -> float:
 def feedforward_gain_from_table(value: int) -> float:
     """KFF1st or KFF2nd = KFF(TBL)/4."""
     return value / GAIN_DIVISORS["feedforward_1st_gain"]
+
+
+#: Control period the position PID is assumed to run at [s] (not published; the
+#: emulator uses the same 1 ms, :data:`cadel.hardware.servo.CONTROL_PERIOD_S`).
+ASSUMED_PID_PERIOD_S = 0.001
+
+
+@dataclass(frozen=True)
+class PositionGainConversion:
+    """A cadel PID design in the servo's Position PID table units.
+
+    The cadel PID acts in SI on the motor shaft, ``u [V] = K_p e + K_i int e dt + K_d de/dt``
+    with ``e`` in rad.  The servo computes, once per control period ``T`` (assumed
+    1 ms), ``PWM [counts] = KPP e + KPI sum(e) + KPD (e - e_prev)`` with ``e`` in ticks
+    and ``KPP = KPP(TBL)/128``, ``KPI = KPI(TBL)/65536``, ``KPD = KPD(TBL)/16``.  With
+    ``c = RAD_PER_TICK * 885 / V_supply`` (one tick of error in PWM counts per V/rad):
+
+    * ``KPP = K_p c``;
+    * ``KPI = K_i T c`` (the sum of ticks times T is the integral);
+    * ``KPD = K_d c / T`` (the difference per period over T is the derivative).
+
+    The derivative filter of the design has no counterpart in the servo and is dropped.
+
+    Attributes
+    ----------
+    kp_v_per_rad, ki_v_per_rad_s, kd_v_s_per_rad : float
+        The design's gains (SI, motor shaft).
+    supply_voltage_v : float
+        Supply voltage that turns duty into volts [V].
+    period_s : float
+        Assumed servo control period [s].
+    table : dict of str to int
+        ``position_p_gain``, ``position_i_gain``, ``position_d_gain`` table values,
+        rounded and clipped to 0..16383.
+    """
+
+    kp_v_per_rad: float
+    ki_v_per_rad_s: float
+    kd_v_s_per_rad: float
+    supply_voltage_v: float
+    period_s: float
+    table: dict[str, int]
+
+    def lines(self) -> list[str]:
+        """Human-readable conversion, one line per gain."""
+        c = units.RAD_PER_TICK * units.PWM_FULL_SCALE / self.supply_voltage_v
+        t = self.period_s
+        rows = [
+            ("position_p_gain", "K_p", self.kp_v_per_rad, "V/rad", self.kp_v_per_rad * c),
+            ("position_i_gain", "K_i", self.ki_v_per_rad_s, "V/(rad*s)", self.ki_v_per_rad_s * t * c),
+            ("position_d_gain", "K_d", self.kd_v_s_per_rad, "V*s/rad", self.kd_v_s_per_rad * c / t),
+        ]
+        return [
+            f"{sym} = {val:.4g} {unit} -> {name} internal {internal:.4g} = table "
+            f"{self.table[name]} / {GAIN_DIVISORS[name]}"
+            for name, sym, val, unit, internal in rows
+        ]
+
+
+def position_gains_from_pid(kp_v_per_rad: float, ki_v_per_rad_s: float, kd_v_s_per_rad: float,
+                            supply_voltage_v: float,
+                            period_s: float = ASSUMED_PID_PERIOD_S) -> PositionGainConversion:
+    """Convert SI PID gains (motor shaft, volts) into Position PID table values.
+
+    See :class:`PositionGainConversion` for the equations.
+
+    Examples
+    --------
+    >>> g = position_gains_from_pid(20.0, 0.0, 0.0, 12.0)
+    >>> g.table["position_p_gain"]
+    290
+    """
+    for name, v in (("kp", kp_v_per_rad), ("ki", ki_v_per_rad_s), ("kd", kd_v_s_per_rad)):
+        if not (isinstance(v, (int, float)) and v == v and abs(v) != float("inf") and v >= 0):
+            raise ConfigError(f"pid gain {name} must be a finite number >= 0, got {v!r}")
+    if not supply_voltage_v > 0:
+        raise ConfigError(f"supply_voltage_v must be > 0, got {supply_voltage_v!r}")
+    c = units.RAD_PER_TICK * units.PWM_FULL_SCALE / supply_voltage_v
+    internal = {
+        "position_p_gain": kp_v_per_rad * c,
+        "position_i_gain": ki_v_per_rad_s * period_s * c,
+        "position_d_gain": kd_v_s_per_rad * c / period_s,
+    }
+    table = {k: max(0, min(16383, gain_to_table(k, v))) for k, v in internal.items()}
+    return PositionGainConversion(float(kp_v_per_rad), float(ki_v_per_rad_s), float(kd_v_s_per_rad),
+                                  float(supply_voltage_v), float(period_s), table)

@@ -25,9 +25,13 @@ import numpy as np
 
 GRAVITY = 9.80665
 _NB = {"cache": True, "nogil": True, "fastmath": False}
+# Small per-row functions are inlined into their callers: a call between compiled
+# functions passes every array by reference count (atomic increments and decrements),
+# which costs more than the arithmetic here.
+_INL = {**_NB, "inline": "always"}
 
 
-@numba.njit(**_NB)
+@numba.njit(**_INL)
 def elbow_from_motor(theta: float, geo: np.ndarray) -> float:
     """Elbow angle of a motor angle (closed form on the monotone branch)."""
     c0, rho, psi, l0, R = geo[0], geo[1], geo[2], geo[3], geo[4]
@@ -40,7 +44,7 @@ def elbow_from_motor(theta: float, geo: np.ndarray) -> float:
     return math.asin(s) - psi
 
 
-@numba.njit(**_NB)
+@numba.njit(**_INL)
 def jacobian(alpha: float, geo: np.ndarray) -> tuple[float, float]:
     """``J = dtheta/dalpha`` and ``dJ/dalpha`` at an elbow angle."""
     c0, rho, psi, R = geo[0], geo[1], geo[2], geo[4]
@@ -52,7 +56,7 @@ def jacobian(alpha: float, geo: np.ndarray) -> tuple[float, float]:
     return -l1 / R, -l2 / R
 
 
-@numba.njit(**_NB)
+@numba.njit(**_INL)
 def armature(x: np.ndarray, u: np.ndarray, i: int, mot: np.ndarray, lay: np.ndarray) -> tuple[float, float]:
     """Armature voltage and current of motor ``i`` of a row (eqs 2.12, 2.15 with errata 3)."""
     n_dof, n_mot, has_drv, has_cur, coupled = lay[0], lay[1], lay[2], lay[3], lay[4]
@@ -78,7 +82,7 @@ def armature_rows(
     return ua, cur
 
 
-@numba.njit(**_NB)
+@numba.njit(**_INL)
 def row_forces(
     x: np.ndarray, u: np.ndarray, geo: np.ndarray, mot: np.ndarray, lay: np.ndarray,
     ld: np.ndarray, lin: np.ndarray, oth: np.ndarray, inv_i: np.ndarray, dinv: np.ndarray,
@@ -123,35 +127,38 @@ def row_forces(
     return alpha
 
 
-@numba.njit(**_NB)
-def _apply(coeffs: np.ndarray, z: float, vec: np.ndarray, col0: int, out: np.ndarray) -> None:
-    """``out = sum_k z^k C_k[:, col0:col0+len(vec)] @ vec`` (Horner in z)."""
-    K, nx = coeffs.shape[0], coeffs.shape[1]
-    nv = vec.shape[0]
+@numba.njit(**_INL)
+def _blocks_at(coeffs: np.ndarray, z: float, M: np.ndarray) -> None:
+    """``M = sum_k z^k C_k``: the exact step blocks at one inverse inertia (Horner in z).
+
+    Every entry is an independent Horner chain, so the loop runs at throughput rather
+    than at the latency of one long dependent sum.
+    """
+    K, nx, nc = coeffs.shape[0], coeffs.shape[1], coeffs.shape[2]
     for i in range(nx):
-        acc = 0.0
-        for k in range(K - 1, -1, -1):
-            s = 0.0
-            for j in range(nv):
-                s += coeffs[k, i, col0 + j] * vec[j]
-            acc = acc * z + s
-        out[i] = acc
+        for j in range(nc):
+            M[i, j] = coeffs[K - 1, i, j]
+    for k in range(K - 2, -1, -1):
+        for i in range(nx):
+            for j in range(nc):
+                M[i, j] = M[i, j] * z + coeffs[k, i, j]
 
 
 def scratch_size(nx: int, nu: int, n_dof: int) -> int:
-    """Length of the work buffer :func:`step_row` needs."""
+    """Length of the work buffer :func:`step_row` needs (the blocks matrix is separate)."""
     return 8 * n_dof + 3 * nx + nu + n_dof
 
 
-@numba.njit(**_NB)
+@numba.njit(**_INL)
 def step_row(
     x: np.ndarray, u: np.ndarray, dt: float, coeffs: np.ndarray, s_mid: float, s_half: float,
     geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, ld: np.ndarray, out: np.ndarray,
-    wk: np.ndarray,
+    wk: np.ndarray, M: np.ndarray,
 ) -> None:
     """One exact-linear / ETD2 step of one row (see :meth:`NonlinearPlant.step`).
 
-    ``wk`` is a work buffer of :func:`scratch_size` floats (no allocation per step).
+    ``wk`` is a work buffer of :func:`scratch_size` floats and ``M`` one of the shape of
+    ``coeffs[0]`` (no allocation per step).
     """
     n_dof = lay[0]
     nx = x.shape[0]
@@ -182,13 +189,21 @@ def step_row(
         n0[d] = s0[d] * (lin[d] + oth[d]) - sm[d] * lin[d]
         vec[nx + nu + d] = n0[d]
     z = (sm[0] - s_mid) / s_half if s_half > 0.0 else 0.0
-    _apply(coeffs, z, vec, 0, pred)
+    _blocks_at(coeffs, z, M)
+    nv = nx + nu + n_dof
+    for i in range(nx):
+        acc = 0.0
+        for j in range(nv):
+            acc += M[i, j] * vec[j]
+        pred[i] = acc
     row_forces(pred, u, geo, mot, lay, ld, lin, oth, s0, ds0)
     for d in range(n_dof):
         dn[d] = s0[d] * (lin[d] + oth[d]) - sm[d] * lin[d] - n0[d]
-    _apply(coeffs, z, dn, nx + nu + n_dof, corr)
     for i in range(nx):
-        out[i] = pred[i] + corr[i]
+        acc = 0.0
+        for d in range(n_dof):
+            acc += M[i, nv + d] * dn[d]
+        out[i] = pred[i] + acc
 
 
 @numba.njit(**_NB)
@@ -200,8 +215,9 @@ def step_rows(
     out = np.empty_like(X)
     shared = load.shape[0] == 1
     wk = np.empty(8 * lay[0] + 3 * X.shape[1] + U.shape[1] + lay[0])
+    M = np.empty((coeffs.shape[1], coeffs.shape[2]))
     for r in range(X.shape[0]):
-        step_row(X[r], U[r], dt, coeffs, s_mid, s_half, geo, mot, lay, load[0 if shared else r], out[r], wk)
+        step_row(X[r], U[r], dt, coeffs, s_mid, s_half, geo, mot, lay, load[0 if shared else r], out[r], wk, M)
     return out
 
 

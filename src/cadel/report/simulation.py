@@ -219,6 +219,10 @@ def write_report(out: Path, scenario, trajectory, outcomes: Sequence[Any]) -> No
 
 
 def _json(v: Any) -> Any:
+    if isinstance(v, list):
+        return [_json(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _json(x) for k, x in v.items()}
     if isinstance(v, (bool, np.bool_)):
         return bool(v)
     if isinstance(v, (float, np.floating)):

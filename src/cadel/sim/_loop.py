@@ -111,6 +111,7 @@ def run_loop(
         w = np.zeros(7)
         uvec = np.zeros(nm)
         wk = np.empty(8 * n_dof + 3 * nx + nm + n_dof)
+        Mk = np.empty((coeffs.shape[1], coeffs.shape[2]))
         lin = np.empty(n_dof)
         oth = np.empty(n_dof)
         inv = np.empty(n_dof)
@@ -147,7 +148,7 @@ def run_loop(
                 _record(x, uvec, u, v, th_m, geo, mot, lay, ld, lin, oth, inv, ds, rec[r, ir])
                 ir += 1
             for _ in range(substeps):
-                step_row(x, uvec, h, coeffs, s_mid, s_half, geo, mot, lay, ld, xn, wk)
+                step_row(x, uvec, h, coeffs, s_mid, s_half, geo, mot, lay, ld, xn, wk, Mk)
                 for i in range(nx):
                     x[i] = xn[i]
             if not math.isfinite(x[0]) or abs(x[0]) > 1e6:

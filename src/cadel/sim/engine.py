@@ -56,6 +56,11 @@ class SimOptions:
         already hold the arm's weight.
     extra_time_s : float
         Time simulated after the trajectory ends [s].
+    continuous_controller : bool
+        Approximate a continuous-time controller (for comparisons with continuous
+        designs): the controller's continuous matrices are discretised at the plant
+        step ``dt / plant_substeps`` and updated at every plant step, with the
+        reference sampled there; records stay on the ``dt`` grid.
     """
 
     plant_substeps: int = 1
@@ -66,6 +71,7 @@ class SimOptions:
     record_every: int = 1
     start: str = "rest"
     extra_time_s: float = 0.0
+    continuous_controller: bool = False
 
     def __post_init__(self) -> None:
         if self.plant_substeps < 1:
@@ -188,6 +194,11 @@ def simulate(
     if plant.n_states == 0 or not plant.coupled:
         raise ConfigError("simulate needs a coupled device plant (the motors on the forearm)")
     dt = controller.dt_s
+    substeps, record_every = opts.plant_substeps, opts.record_every
+    if opts.continuous_controller and substeps > 1:
+        controller = controller.with_period(dt / substeps)
+        record_every *= substeps
+        dt, substeps = dt / substeps, 1
     duration = trajectory.duration_s + opts.extra_time_s
     n_steps = int(round(duration / dt)) + 1
     t_all = np.arange(n_steps) * dt
@@ -203,20 +214,20 @@ def simulate(
     enc_offset = rng.uniform(-0.5, 0.5, rows) * tick if tick > 0 else np.zeros(rows)
     vel_unit = RAD_S_PER_VELOCITY_UNIT if opts.velocity_quantisation else 0.0
     delay = int(round(opts.measurement_delay_s / dt))
-    n_rec = (n_steps - 1) // opts.record_every + 1
+    n_rec = (n_steps - 1) // record_every + 1
     rec = np.full((rows, n_rec, N_RECORD), np.nan)
-    h = dt / opts.plant_substeps
+    h = dt / substeps
     coeffs, s_mid, s_half, geo, mot, lay, load = plant.kernel_args(h)
     Ad, Bd, C, D, Ld, umax = controller.kernel_args()
     run_loop(
-        np.ascontiguousarray(x0), ref, n_steps, dt, opts.plant_substeps,
+        np.ascontiguousarray(x0), ref, n_steps, dt, substeps,
         coeffs, s_mid, s_half, geo, mot, lay, load,
         np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), np.ascontiguousarray(C),
         np.ascontiguousarray(D), np.ascontiguousarray(Ld), float(umax),
         bool(controller.uses_velocity), tick, vel_unit, enc_offset, delay,
-        opts.record_every, rec,
+        record_every, rec,
     )
-    idx = np.arange(n_rec) * opts.record_every
+    idx = np.arange(n_rec) * record_every
     t = t_all[idx]
     signals = {name: rec[:, :, j] for j, name in enumerate(RECORD)}
     diverged = ~np.all(np.isfinite(rec[:, :, 0]), axis=1)

@@ -56,8 +56,8 @@ METRIC_KEYS = tuple(m.key for m in METRICS)
 LOST_TRACKING_DEG = 30.0
 
 
-def segment_ends(trajectory) -> list[tuple[float, float, float, float]]:  # noqa: ANN001
-    """``(t_end, t_next_start, target_rad, direction)`` of every moving segment."""
+def segment_ends(trajectory) -> list[tuple[float, float, float, float, float]]:  # noqa: ANN001
+    """``(t_end, t_next_start, start_rad, target_rad, direction)`` of every moving segment."""
     out = []
     pieces = list(trajectory.pieces)
     for j, p in enumerate(pieces):
@@ -69,7 +69,7 @@ def segment_ends(trajectory) -> list[tuple[float, float, float, float]]:  # noqa
         t_next = pieces[j + 1].t_end_s if j + 1 < len(pieces) and all(
             abs(v) < 1e-15 for v in pieces[j + 1].coeffs[1:]
         ) else p.t_end_s
-        out.append((p.t_end_s, t_next, q_end, direction))
+        out.append((p.t_end_s, t_next, float(c[0]), q_end, direction))
     return out
 
 
@@ -123,23 +123,31 @@ def metrics_from_signals(
     out["rms_error_elbow_deg"] = float(np.sqrt(np.mean(ea * ea)))
     out["peak_error_after_1s_elbow_deg"] = float(np.max(np.abs(ea[after]))) if after.any() else math.nan
     if trajectory is not None:
-        ov_m, ov_e, settle = 0.0, 0.0, 0.0
-        for t_end, t_next, target_alpha, direction in segment_ends(trajectory):
+        per_segment = []
+        for t_end, t_next, start_alpha, target_alpha, direction in segment_ends(trajectory):
             win = (t >= t_end) & (t <= max(t_next, t_end + dt))
             if not win.any() or direction == 0.0:
                 continue
             target_th = float(geometry.motor_angle(target_alpha))
-            ov_m = max(ov_m, float(np.max((theta[win] - target_th) * direction)))
-            ov_e = max(ov_e, float(np.degrees(np.max((alpha[win] - target_alpha) * direction))))
-            # settling: last time after t_end the error leaves 1 % of the segment's travel
+            start_th = float(geometry.motor_angle(start_alpha))
+            # overshoot: how far the motion passes the segment's end point in the direction
+            # of travel, during the pause that follows (the reversal)
+            ov_m = max(0.0, float(np.max((theta[win] - target_th) * direction)))
+            ov_e = max(0.0, float(np.degrees(np.max((alpha[win] - target_alpha) * direction))))
+            # settling: last time after the segment's end that the error is outside 1 % of
+            # the segment's travel in the motor frame
             seg = (t >= t_end) & (t <= t_next + 5.0) if t_next > t_end else (t >= t_end)
-            band = 0.01 * max(abs(target_th), 1e-3)
+            band = 0.01 * max(abs(target_th - start_th), 1e-3)
             outside = np.nonzero(np.abs(e[seg]) > band)[0]
-            if outside.size:
-                settle = max(settle, float(t[seg][outside[-1]] - t_end + dt))
-        out["max_reversal_overshoot_motor_rad"] = max(ov_m, 0.0)
-        out["max_reversal_overshoot_elbow_deg"] = max(ov_e, 0.0)
-        out["max_settling_after_segment_s"] = settle
+            settle = float(t[seg][outside[-1]] - t_end + dt) if outside.size else 0.0
+            per_segment.append({
+                "t_end_s": t_end, "target_elbow_deg": math.degrees(target_alpha),
+                "overshoot_motor_rad": ov_m, "overshoot_elbow_deg": ov_e, "settling_s": settle,
+            })
+        out["segments"] = per_segment  # type: ignore[assignment]
+        out["max_reversal_overshoot_motor_rad"] = max((p["overshoot_motor_rad"] for p in per_segment), default=0.0)
+        out["max_reversal_overshoot_elbow_deg"] = max((p["overshoot_elbow_deg"] for p in per_segment), default=0.0)
+        out["max_settling_after_segment_s"] = max((p["settling_s"] for p in per_segment), default=0.0)
     out["peak_voltage_v"] = float(np.max(np.abs(u)))
     out["rms_voltage_v"] = float(np.sqrt(np.mean(u * u)))
     vs = u if v_unsat is None else np.asarray(v_unsat)[: len(u)]

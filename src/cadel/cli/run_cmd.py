@@ -1,0 +1,120 @@
+"""``cadel run``: a therapy session on the motors (or on the emulator without a port)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import click
+
+from cadel.cli.common import console, err_console, load, scenario_options
+from cadel.errors import SafetyStop
+
+
+@click.command("run")
+@scenario_options
+@click.option(
+    "--port",
+    default=None,
+    help="Serial port of the servos, e.g. /dev/ttyUSB0 (default: session.port; "
+    "none = cadel's emulator).",
+)
+@click.option(
+    "--baud",
+    default=None,
+    type=int,
+    help="Baud rate of the servos (default: session.baud, 1000000).",
+)
+@click.option(
+    "--cycles", default=None, type=int, help="Number of therapy cycles (default: session.cycles)."
+)
+@click.option(
+    "--log",
+    "log_path",
+    default=None,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Log file (default: session.log_dir/session-<time>-<mode>.jsonl).",
+)
+def run(
+    scenario: Path | None,
+    overrides: tuple[str, ...],
+    port: str | None,
+    baud: int | None,
+    cycles: int | None,
+    log_path: Path | None,
+) -> None:
+    """Run SCENARIO's therapy cycle on the two servos, logged and watched by the safety monitors.
+
+    Checks (or homes) the start pose, runs the cycles in the [session] mode (pwm,
+    position-stream or profile), shows live progress, returns to the start pose and
+    ends with torque off (or hold).  Ctrl-C stops in a controlled way.  Without a port
+    it runs on cadel's emulator (coupled, wire timing), so it works on any machine.
+    A scenario that fails validation never starts the motors.
+
+    \b
+    Example:
+      cadel run --set trajectory.segments[0].duration_s=12
+      cadel run my-patient.toml --port /dev/ttyUSB0 --baud 1000000 --cycles 3
+      cadel log show cadel-out/sessions/session-*.jsonl
+    """
+    from cadel.hardware.session import prepare_session, run_session, session_scenario
+
+    sc = session_scenario(load(scenario, overrides), cycles=cycles, port=port, baud=baud)
+    plan = prepare_session(sc)  # every check before anything is opened
+
+    def started(plan, info) -> None:  # noqa: ANN001
+        where = (
+            info.port
+            if info.kind == "bus"
+            else f"{info.port} (cadel emulator, coupled, wire timing)"
+        )
+        console.print(
+            f"{plan.mode} mode, controller {plan.controller_name or '-'}, "
+            f"{1 / plan.dt_s:.0f} Hz, on {where}"
+        )
+        for line in plan.gains.lines() if plan.gains else []:
+            console.print(f"  servo PID gains: {line}")
+        for w in info.warnings:
+            err_console.print(f"[bold yellow]warning:[/] {w}")
+
+    last = [0.0]
+
+    def line(p) -> str:  # noqa: ANN001
+        return (
+            f"{p.phase:6s} cycle {p.cycle}/{p.cycles}  t {p.t_s:6.2f}/{p.duration_s:.1f} s  "
+            f"error {p.tracking_error_deg:6.2f} deg  supply {p.voltage_v:4.1f} V  "
+            f"loop {p.loop_rate_hz:5.0f} Hz"
+        )
+
+    if console.is_terminal:
+        from rich.live import Live
+        from rich.text import Text
+
+        with Live(Text("starting"), console=console, refresh_per_second=4, transient=False) as live:
+            res = run_session(
+                plan, log_path=log_path, progress=lambda p: live.update(Text(line(p))),
+                on_start=started,
+            )
+    else:  # piped: one line every 2 s
+
+        def progress(p) -> None:  # noqa: ANN001
+            if p.t_s - last[0] >= 2.0 or p.t_s < last[0]:
+                last[0] = p.t_s
+                console.print(line(p), highlight=False, markup=False)
+
+        res = run_session(plan, log_path=log_path, progress=progress, on_start=started)
+    s = res.summary
+    style = "green" if res.completed else "bold red"
+    console.print(f"[{style}]{res.reason}[/]")
+    console.print(
+        f"{res.periods} periods, loop median {1e3 * s.get('loop_period_median_s', math.nan):.2f} ms, "
+        f"p99 {1e3 * s.get('loop_period_p99_s', math.nan):.2f} ms, peak elbow error "
+        f"{s.get('max_tracking_error_elbow_deg', math.nan):.2f} deg; motors: {res.stop.behaviour}"
+    )
+    for m in res.stop.messages:
+        err_console.print(f"[yellow]{m}[/]")
+    console.print(f"log written to {res.log_path}")
+    if res.interrupted:
+        raise click.exceptions.Abort()
+    if res.violation is not None:
+        raise SafetyStop(f"safety stop ({res.violation.monitor}): {res.reason}")

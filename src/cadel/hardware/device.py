@@ -1,0 +1,280 @@
+"""One small interface to the two motors: the simulated plant, the emulator and the bus.
+
+A session (:mod:`cadel.hardware.session`) sees only :class:`Device`: ``open`` (connect,
+check, configure), ``enable`` (torque on), ``read`` (the state of every motor in one
+transaction), ``write`` (one command for every motor), ``stop`` (torque off or hold)
+and ``close``.  Implementations:
+
+* :class:`SimulatedDevice` -- :class:`cadel.model.plant.NonlinearPlant` stepped one
+  control period per read (no servo firmware: ``pwm`` commands only);
+* :class:`cadel.hardware.bus.DynamixelBus` -- the official ``dynamixel-sdk`` on a
+  serial port; pointed at :class:`cadel.hardware.emulator.Emulator`'s pty it is the
+  emulated device.
+
+Every value crossing this interface is SI in the *winding-positive* motor frame
+(``theta`` grows as the cable winds, zero at the start pose), whatever the mounting.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cadel.errors import ConfigError
+
+FloatArray = NDArray[np.float64]
+
+#: The control modes of a session and the servo operating mode each one uses.
+MODES: tuple[str, ...] = ("pwm", "position-stream", "profile")
+
+
+@dataclass(frozen=True)
+class DeviceSetup:
+    """How a device is configured by :meth:`Device.open`.
+
+    Parameters
+    ----------
+    mode : {"pwm", "position-stream", "profile"}
+        Control mode: Goal PWM (Operating Mode 16) or Goal Position in Extended Position
+        mode (4), with a time-based profile for ``"profile"``.
+    ids : tuple of int
+        Servo IDs, one per motor.
+    mount_signs : tuple of int
+        +1 (normal) or -1 (mirrored) per motor; a mirrored servo gets the reverse bit.
+    supply_voltage_v : float
+        Nominal supply [V] (volts <-> PWM duty).
+    pwm_limit : float
+        PWM Limit as a fraction of full duty, (0, 1].
+    watchdog_s : float
+        Bus Watchdog [s] (0.02 .. 2.54), armed by :meth:`Device.enable`.
+    position_limits_rad : tuple of float
+        Lowest and highest motor angle a goal may ask for [rad] (Extended Position mode
+        ignores the servo's own position limits, so the bus clamps every goal).
+    position_gains : dict of str to int or None
+        Position PID table values for ``"position-stream"`` (``position_p_gain`` ...);
+        None keeps the servo's defaults.
+    zero_ticks : tuple of int
+        Present Position at motor angle 0 per servo; ``()`` = read at :meth:`Device.enable`.
+    """
+
+    mode: str = "pwm"
+    ids: tuple[int, ...] = (1, 2)
+    mount_signs: tuple[int, ...] = (1, -1)
+    supply_voltage_v: float = 12.0
+    pwm_limit: float = 1.0
+    watchdog_s: float = 0.1
+    position_limits_rad: tuple[float, float] = (-math.inf, math.inf)
+    position_gains: dict[str, int] | None = None
+    zero_ticks: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"device mode must be one of {MODES}, got {self.mode!r}")
+        if len(self.mount_signs) != len(self.ids) or any(
+            s not in (1, -1) for s in self.mount_signs
+        ):
+            raise ConfigError(
+                f"mount_signs must hold one +1 or -1 per servo id {list(self.ids)}, got {list(self.mount_signs)}"
+            )
+        if self.zero_ticks and len(self.zero_ticks) != len(self.ids):
+            raise ConfigError(
+                f"zero_ticks must hold {len(self.ids)} values or none, got {list(self.zero_ticks)}"
+            )
+        if not 0 < self.pwm_limit <= 1:
+            raise ConfigError(f"pwm_limit must be in (0, 1], got {self.pwm_limit!r}")
+
+    @property
+    def n_motors(self) -> int:
+        return len(self.ids)
+
+
+@dataclass(frozen=True)
+class DeviceState:
+    """One transaction's readings of every motor, arrays of shape ``(n_motors,)``.
+
+    Attributes
+    ----------
+    position_rad : ndarray
+        Motor angle, winding positive, zero at the start pose [rad].
+    velocity_rad_s : ndarray
+        Motor speed [rad/s].
+    pwm_duty : ndarray
+        Present PWM as a signed duty cycle [-1, 1].
+    load : ndarray
+        Present Load as a signed fraction of the maximum (the XL430 infers it).
+    input_voltage_v : ndarray
+        Present Input Voltage [V].
+    temperature_c : ndarray
+        Present Temperature [degC].
+    hardware_error : ndarray of int
+        Hardware Error Status bits (0 = none; any bit also sets the alert).
+    watchdog_tripped : ndarray of bool
+        The servo's Bus Watchdog reads -1 (it stopped the motor).
+    realtime_tick_ms : ndarray of int
+        The servo's Realtime Tick [ms] (wraps at 32768).
+    """
+
+    position_rad: FloatArray
+    velocity_rad_s: FloatArray
+    pwm_duty: FloatArray
+    load: FloatArray
+    input_voltage_v: FloatArray
+    temperature_c: FloatArray
+    hardware_error: NDArray[np.int64]
+    watchdog_tripped: NDArray[np.bool_]
+    realtime_tick_ms: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Command:
+    """One command for every motor (SI, winding positive).
+
+    Attributes
+    ----------
+    kind : {"pwm", "position", "profile"}
+        ``"pwm"``: ``value`` is the armature voltage [V] (Goal PWM); ``"position"``:
+        the goal motor angle [rad] (Goal Position, no profile); ``"profile"``: the goal
+        motor angle reached in ``total_time_s`` with ``accel_time_s`` of acceleration
+        (time-based Profile Velocity / Acceleration).
+    value : ndarray, shape (n_motors,)
+    accel_time_s, total_time_s : float
+        Profile times [s] (``"profile"`` only).
+    """
+
+    kind: Literal["pwm", "position", "profile"]
+    value: FloatArray
+    accel_time_s: float = 0.0
+    total_time_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    """What :meth:`Device.open` found."""
+
+    kind: str
+    port: str
+    baud: int
+    model_numbers: tuple[int, ...] = ()
+    firmware: tuple[int, ...] = ()
+    warnings: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class StopReport:
+    """How the motors ended: ``torque`` per motor (read back where possible)."""
+
+    behaviour: str
+    torque_on: tuple[bool | None, ...] = ()
+    messages: tuple[str, ...] = field(default_factory=tuple)
+
+
+@runtime_checkable
+class Device(Protocol):
+    """Two (or more) motors behind one transaction per control period."""
+
+    n_motors: int
+
+    def open(self, setup: DeviceSetup) -> DeviceInfo:
+        """Connect, check the servos and configure them for ``setup`` (torque stays off)."""
+
+    def enable(self) -> None:
+        """Take the zero position if needed and turn the torque on (arms the watchdog)."""
+
+    def read(self) -> DeviceState:
+        """The state of every motor; raise :class:`~cadel.errors.BusError` on a failed transaction."""
+
+    def write(self, command: Command) -> None:
+        """Send one command to every motor in one transaction."""
+
+    def stop(self, hold: bool) -> StopReport:
+        """End the motion: torque off, or hold the present position (``hold``)."""
+
+    def close(self) -> None:
+        """Release the port (idempotent)."""
+
+
+class SimulatedDevice:
+    """The device as :class:`cadel.model.plant.NonlinearPlant`, one control period per read.
+
+    Deterministic: each :meth:`read` first advances the plant by ``dt_s`` with the last
+    command held (zero-order hold), so a session on it is a simulation with the
+    session's own loop.  Only ``pwm`` mode exists (there is no servo firmware here).
+
+    Parameters
+    ----------
+    model : DeviceModel
+        The plant's parameters (the motors on the forearm).
+    dt_s : float
+        Control period [s].
+    """
+
+    def __init__(self, model, dt_s: float) -> None:  # noqa: ANN001 - DeviceModel
+        from cadel.model.plant import NonlinearPlant
+
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ConfigError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        self.model = model
+        self.n_motors = model.n_motors
+        self.dt_s = float(dt_s)
+        self.plant = NonlinearPlant(model)
+        self._x = self.plant.initial_state(1)
+        self._u = np.zeros((1, self.n_motors))
+        self._torque = False
+        self._hold = False
+        self._t_ms = 0.0
+        self._setup: DeviceSetup | None = None
+
+    def open(self, setup: DeviceSetup) -> DeviceInfo:
+        if setup.mode != "pwm":
+            raise ConfigError(
+                f"the simulated device runs only mode 'pwm' (no servo firmware), got {setup.mode!r}"
+            )
+        if setup.n_motors != self.n_motors:
+            raise ConfigError(
+                f"setup lists {setup.n_motors} servos, the model has {self.n_motors} motors"
+            )
+        self._setup = setup
+        return DeviceInfo("simulated", "<simulated plant>", 0)
+
+    def enable(self) -> None:
+        self._torque = True
+
+    def read(self) -> DeviceState:
+        u = self._u if self._torque else np.zeros_like(self._u)
+        self._x = self.plant.step(self._x, u, self.dt_s)
+        self._t_ms += self.dt_s * 1e3
+        out = self.plant.outputs(self._x, u)
+        n = self.n_motors
+        v = self.model.supply_voltage_v
+        return DeviceState(
+            position_rad=out.motor_angle_rad[0].copy(),
+            velocity_rad_s=out.motor_speed_rad_s[0].copy(),
+            pwm_duty=u[0] / v,
+            load=out.motor_torque_nm[0] / max(self.model.motor.stall_torque_nm(v), 1e-9),
+            input_voltage_v=np.full(n, v),
+            temperature_c=np.full(n, 25.0),
+            hardware_error=np.zeros(n, dtype=np.int64),
+            watchdog_tripped=np.zeros(n, dtype=bool),
+            realtime_tick_ms=np.full(n, int(self._t_ms) % 32768, dtype=np.int64),
+        )
+
+    def write(self, command: Command) -> None:
+        if command.kind != "pwm":
+            raise ConfigError(
+                f"the simulated device accepts 'pwm' commands only, got {command.kind!r}"
+            )
+        lim = self.model.supply_voltage_v * (self._setup.pwm_limit if self._setup else 1.0)
+        self._u = np.clip(np.asarray(command.value, dtype=float), -lim, lim).reshape(1, -1)
+
+    def stop(self, hold: bool) -> StopReport:
+        self._u = np.zeros_like(self._u)
+        self._torque = bool(hold)
+        return StopReport("hold" if hold else "torque-off", (self._torque,) * self.n_motors)
+
+    def close(self) -> None:
+        self._torque = False

@@ -1,0 +1,224 @@
+"""Safety monitors of a session: each returns one clear reason, or None.
+
+:class:`SafetyMonitor` checks every control period's :class:`~cadel.hardware.device.DeviceState`
+against :class:`SafetyLimits` (from the scenario's ``[session.safety]`` and the patient's
+limits).  The checks, in the order they are evaluated (the first that fails is the reason):
+
+1. communication failure: ``max_failed_transactions`` consecutive failed transactions;
+2. a hardware error bit (which also sets the alert), then a tripped bus watchdog;
+3. input voltage outside ``[min_input_voltage_v, max_input_voltage_v]``;
+4. temperature above ``max_temperature_c``;
+5. motor disagreement: ``|theta_1 - theta_2|`` above ``max_motor_disagreement_deg``;
+6. elbow angle, estimated from the mean motor angle through the cable geometry, outside
+   the patient's range of motion widened by ``range_margin_deg``;
+7. elbow speed (motor speed over the cable Jacobian) above ``speed_limit_factor`` times
+   the patient's limit;
+8. elbow tracking error above ``max_tracking_error_deg``;
+9. control-loop overrun: a period longer than ``overrun_factor`` nominal periods
+   (periods that follow a failed transaction are left to check 1: the SDK's own
+   timeout is part of them).
+
+The monitor is pure (no I/O): the session decides how to stop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cadel.errors import GeometryError
+from cadel.hardware.device import DeviceState
+from cadel.hardware.xl430 import HardwareErrorBit
+
+#: Machine-readable names of the monitors (the ``monitor`` field of a stop in the log).
+MONITORS: tuple[str, ...] = (
+    "communication",
+    "hardware-error",
+    "watchdog",
+    "input-voltage",
+    "temperature",
+    "disagreement",
+    "range-of-motion",
+    "speed",
+    "tracking-error",
+    "overrun",
+)
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """Thresholds of the monitors (SI).
+
+    Parameters
+    ----------
+    range_rad : tuple of float
+        Allowed elbow angles [rad] (the patient's range widened by the margin).
+    max_elbow_speed_rad_s : float
+        Largest elbow speed [rad/s].
+    max_tracking_error_rad : float
+        Largest elbow tracking error [rad].
+    max_disagreement_rad : float
+        Largest difference between the motor angles [rad].
+    input_voltage_v : tuple of float
+        Allowed input voltage window [V].
+    max_temperature_c : float
+        Highest temperature [degC].
+    max_failed_transactions : int
+        Consecutive failed transactions that stop the session.
+    max_period_s : float
+        Longest control period [s].
+    """
+
+    range_rad: tuple[float, float]
+    max_elbow_speed_rad_s: float
+    max_tracking_error_rad: float
+    max_disagreement_rad: float
+    input_voltage_v: tuple[float, float]
+    max_temperature_c: float
+    max_failed_transactions: int
+    max_period_s: float
+
+    @classmethod
+    def from_scenario(cls, scenario, model, dt_s: float) -> SafetyLimits:  # noqa: ANN001
+        """Limits of a scenario's ``[session.safety]`` for a loop of period ``dt_s``."""
+        s = scenario.session.safety
+        lo, hi = model.range_of_motion_rad
+        m = math.radians(s.range_margin_deg)
+        return cls(
+            range_rad=(lo - m, hi + m),
+            max_elbow_speed_rad_s=s.speed_limit_factor * model.max_speed_rad_s,
+            max_tracking_error_rad=math.radians(s.max_tracking_error_deg),
+            max_disagreement_rad=math.radians(s.max_motor_disagreement_deg),
+            input_voltage_v=(s.min_input_voltage_v, s.max_input_voltage_v),
+            max_temperature_c=s.max_temperature_c,
+            max_failed_transactions=s.max_failed_transactions,
+            max_period_s=s.overrun_factor * dt_s,
+        )
+
+
+@dataclass(frozen=True)
+class Violation:
+    """Why a monitor stopped the session."""
+
+    monitor: str
+    reason: str
+
+
+def _hw_names(bits: int) -> str:
+    names = [b.name.lower().replace("_", " ") for b in HardwareErrorBit if bits & b]
+    return ", ".join(names) if names else f"0x{bits:02x}"
+
+
+class SafetyMonitor:
+    """Checks each period's state; see the module docstring for the order.
+
+    Parameters
+    ----------
+    limits : SafetyLimits
+    geometry : CableGeometry
+        Motor angle -> elbow angle (and the Jacobian for the elbow speed).
+    ids : sequence of int
+        Servo IDs, to name them in reasons.
+    """
+
+    def __init__(self, limits: SafetyLimits, geometry, ids) -> None:  # noqa: ANN001
+        self.limits = limits
+        self.geometry = geometry
+        self.ids = tuple(ids)
+        self.failed_in_a_row = 0
+        self._last_failed = False
+
+    def transaction_failed(self, message: str) -> Violation | None:
+        """Count a failed transaction; a violation once the limit is reached."""
+        self.failed_in_a_row += 1
+        self._last_failed = True
+        n = self.limits.max_failed_transactions
+        if self.failed_in_a_row >= n:
+            return Violation(
+                "communication",
+                f"communication failure: {self.failed_in_a_row} consecutive failed "
+                f"transactions (limit {n}); last: {message}",
+            )
+        return None
+
+    def elbow_angle(self, state: DeviceState) -> float:
+        """Elbow angle estimated from the mean motor angle [rad] (NaN if unreachable)."""
+        try:
+            return float(self.geometry.elbow_angle(float(np.mean(state.position_rad))))
+        except GeometryError:
+            return math.nan
+
+    def check(
+        self, state: DeviceState, theta_ref: float, alpha_ref: float, period_s: float
+    ) -> Violation | None:
+        """The first violated monitor for this period's state, or None."""
+        after_failure = self._last_failed
+        self.failed_in_a_row = 0
+        self._last_failed = False
+        lim = self.limits
+        for k, bits in enumerate(state.hardware_error):
+            if bits:
+                return Violation(
+                    "hardware-error",
+                    f"servo {self.ids[k]} reports hardware error 0x{int(bits):02x} "
+                    f"({_hw_names(int(bits))}); alert set, its torque is off",
+                )
+        for k, tripped in enumerate(state.watchdog_tripped):
+            if tripped:
+                return Violation(
+                    "watchdog", f"servo {self.ids[k]} bus watchdog tripped (the host fell silent)"
+                )
+        vlo, vhi = lim.input_voltage_v
+        for k, v in enumerate(state.input_voltage_v):
+            if not vlo <= v <= vhi:
+                return Violation(
+                    "input-voltage",
+                    f"servo {self.ids[k]} input voltage {v:.1f} V is outside [{vlo:g}, {vhi:g}] V",
+                )
+        for k, t in enumerate(state.temperature_c):
+            if t > lim.max_temperature_c:
+                return Violation(
+                    "temperature",
+                    f"servo {self.ids[k]} temperature {t:.0f} degC is above {lim.max_temperature_c:g} degC",
+                )
+        pos = state.position_rad
+        if len(pos) > 1:
+            diff = float(np.max(pos) - np.min(pos))
+            if diff > lim.max_disagreement_rad:
+                return Violation(
+                    "disagreement",
+                    f"the motors disagree by {math.degrees(diff):.1f} deg "
+                    f"(limit {math.degrees(lim.max_disagreement_rad):g} deg)",
+                )
+        alpha = self.elbow_angle(state)
+        lo, hi = lim.range_rad
+        if not lo <= alpha <= hi:
+            return Violation(
+                "range-of-motion",
+                f"elbow angle {math.degrees(alpha):.1f} deg is outside the allowed range "
+                f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg",
+            )
+        _, J, _, _ = self.geometry.motor_angle_derivatives(alpha)
+        speed = abs(float(np.mean(state.velocity_rad_s)) / float(J))
+        if speed > lim.max_elbow_speed_rad_s:
+            return Violation(
+                "speed",
+                f"elbow speed {math.degrees(speed):.1f} deg/s is above the limit "
+                f"{math.degrees(lim.max_elbow_speed_rad_s):.1f} deg/s",
+            )
+        err = abs(alpha_ref - alpha)
+        if err > lim.max_tracking_error_rad:
+            return Violation(
+                "tracking-error",
+                f"elbow tracking error {math.degrees(err):.2f} deg is above "
+                f"{math.degrees(lim.max_tracking_error_rad):g} deg",
+            )
+        if period_s > lim.max_period_s and not after_failure:
+            return Violation(
+                "overrun",
+                f"control-loop overrun: a period of {1e3 * period_s:.1f} ms exceeds "
+                f"{1e3 * lim.max_period_s:.1f} ms",
+            )
+        return None

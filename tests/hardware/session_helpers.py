@@ -1,0 +1,90 @@
+"""Helpers of the session tests: short scenarios, an in-process emulator, read-back."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cadel.config import load_scenario
+from cadel.hardware.bus import DynamixelBus
+from cadel.hardware.emulator import Emulator
+from cadel.hardware.log import SessionLog, read_log
+from cadel.hardware.session import SessionResult, prepare_session, run_session
+
+from hw_helpers import BAUD, open_sdk
+
+#: A 4.5 s cycle: 0 -> 20 deg in 2 s, 0.5 s pause, back in 2 s.
+SHORT = (
+    "trajectory.segments=[{to_deg=20.0, duration_s=2.0, pause_s=0.5},{to_deg=0.0, duration_s=2.0}]"
+)
+RATE_HZ = 100.0
+
+
+def short_scenario(mode: str = "pwm", controller: str = "pid-thesis", *extra: str):
+    """The default scenario with the short cycle, 100 Hz and a quick controlled stop.
+
+    Loop overruns are effectively off (factor 1000) except where a test sets them: a
+    loaded 2-core machine may stall a period now and then.
+    """
+    return load_scenario(
+        overrides=[
+            SHORT,
+            f"session.mode={mode}",
+            f"session.controller={controller}",
+            f"session.rate_hz={RATE_HZ}",
+            "session.safety.overrun_factor=1000",
+            "session.stop_duration_s=0.05",
+            *extra,
+        ]
+    )
+
+
+@dataclass
+class Outcome:
+    result: SessionResult
+    log: SessionLog
+    emu: Emulator
+    readback: dict[str, list[int]]
+
+
+def run_on_emulator(
+    sc, log_path: Path, inject: Callable[[Emulator, Any], None] | None = None, at_s: float = 1.0
+) -> Outcome:
+    """Run a session on an in-process emulator; inject a fault once the session time passes at_s.
+
+    After the session the servos' Torque Enable, Operating Mode, Bus Watchdog and
+    Present Velocity are read back through the SDK.
+    """
+    plan = prepare_session(sc)
+    with Emulator(
+        ids=list(sc.session.ids), model=plan.model, baud=BAUD, wire_timing=True, coupled=True
+    ) as emu:
+        fired: list[float] = []
+
+        def progress(p) -> None:  # noqa: ANN001
+            if inject is not None and not fired and p.t_s >= at_s:
+                fired.append(p.t_s)
+                inject(emu, plan)
+
+        res = run_session(
+            plan, device=DynamixelBus(emu.port, BAUD), log_path=log_path, progress=progress
+        )
+        emu.faults.clear()
+        sdk = open_sdk(emu)
+        sdk.wait_sim(0.3)  # let a holding servo settle (and any injected disturbance end)
+        try:
+            back = {
+                "torque": [sdk.r(i, 64, 1) for i in sc.session.ids],
+                "mode": [sdk.r(i, 11, 1) for i in sc.session.ids],
+                "watchdog": [sdk.r(i, 98, 1, signed=True) for i in sc.session.ids],
+                "velocity": [sdk.r(i, 128, 4, signed=True) for i in sc.session.ids],
+                "hw_error": [sdk.r(i, 70, 1) for i in sc.session.ids],
+            }
+        finally:
+            sdk.port.closePort()
+        assert emu.error is None, emu.error
+        if inject is not None:
+            assert fired, "the fault was never injected (the session ended first)"
+    return Outcome(res, read_log(log_path), emu, back)

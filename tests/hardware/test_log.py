@@ -1,0 +1,228 @@
+"""Session logs: valid at every moment, readable after a kill; Ctrl-C stops in a controlled way."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from dynamixel_sdk import PacketHandler, PortHandler
+
+from cadel.cli.main import cli
+from cadel.errors import ConfigError
+from cadel.hardware.log import LogWriter, log_columns, read_log
+
+from session_helpers import SHORT
+
+
+def _writer(path, **kw):
+    return LogWriter(path, {"columns": ["period", "phase", "x"], "scenario": {}}, **kw)
+
+
+def test_rows_reach_the_file_within_the_flush_interval(tmp_path):
+    p = tmp_path / "a.jsonl"
+    w = _writer(p, flush_s=0.05)
+    w.row([0, "cycle", 1.5])
+    time.sleep(0.08)
+    w.row([1, "cycle", float("nan")])  # NaN is written as null
+    lg = read_log(p)  # the file is valid while the writer is open
+    assert lg.n_rows == 2 and not lg.complete
+    assert np.isnan(lg.columns["x"][1]) and list(lg.columns["phase"]) == ["cycle", "cycle"]
+    w.event("end", reason="completed")
+    w.close()
+    lg = read_log(p)
+    assert lg.complete and lg.stop_reason == "completed"
+
+
+def test_a_torn_last_line_is_skipped_and_reported(tmp_path):
+    p = tmp_path / "b.jsonl"
+    with _writer(p) as w:
+        for k in range(5):
+            w.row([k, "cycle", k * 0.1])
+    with open(p, "a", encoding="utf-8") as fh:
+        fh.write('[5,"cycle",0.')  # power cut mid-line
+    lg = read_log(p)
+    assert lg.n_rows == 5 and lg.torn_line and not lg.complete
+    assert "incomplete" in lg.stop_reason
+
+
+def test_corrupt_or_foreign_files_are_refused(tmp_path):
+    p = tmp_path / "c.jsonl"
+    p.write_text('{"hello": 1}\n')
+    with pytest.raises(ConfigError, match="not a cadel session log"):
+        read_log(p)
+    with pytest.raises(ConfigError, match="does not exist"):
+        read_log(tmp_path / "missing.jsonl")
+    with _writer(tmp_path / "d.jsonl") as w:
+        w.row([0, "cycle", 1.0])
+    lines = (tmp_path / "d.jsonl").read_text().splitlines()
+    (tmp_path / "d.jsonl").write_text("\n".join([lines[0], "[0, broken", lines[1]]) + "\n")
+    with pytest.raises(ConfigError, match="corrupt at line 2"):
+        read_log(tmp_path / "d.jsonl")
+
+
+def test_a_log_is_never_overwritten(tmp_path):
+    p = tmp_path / "e.jsonl"
+    _writer(p).close()
+    with pytest.raises(ConfigError, match="cannot be created"):
+        _writer(p)
+
+
+def test_columns_cover_both_motors():
+    cols = log_columns(2)
+    for name in (
+        "host_time_s",
+        "tick_ms_1",
+        "theta_rad_2",
+        "omega_rad_s_1",
+        "pwm_duty_2",
+        "load_1",
+        "voltage_v_2",
+        "temperature_c_1",
+        "command_2",
+        "theta_ref_rad",
+        "loop_period_s",
+    ):
+        assert name in cols
+
+
+def _start_emulator():
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cadel.cli.main",
+            "emulate",
+            "--ids",
+            "1,2",
+            "--baud",
+            "1000000",
+            "--wire-timing",
+            "--coupled",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    port = proc.stdout.readline().strip()
+    assert port.startswith("/dev/pts/"), proc.stderr.read()
+    return proc, port
+
+
+def _start_run(port, log, *extra):
+    args = [
+        sys.executable,
+        "-m",
+        "cadel.cli.main",
+        "run",
+        "--port",
+        port,
+        "--log",
+        str(log),
+        "--set",
+        "trajectory.segments=[{to_deg=30.0, duration_s=8.0}]",
+        "--set",
+        "session.rate_hz=100",
+        "--set",
+        "session.safety.overrun_factor=1000",
+        *extra,
+    ]
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_rows(log, n, proc, timeout_s=60.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if log.exists() and log.read_text().count("\n") > n:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"the session did not log {n} rows in {timeout_s} s")
+
+
+def test_sigkill_leaves_a_readable_log_and_the_watchdog_stops_the_servos(tmp_path):
+    emu, port = _start_emulator()
+    log = tmp_path / "killed.jsonl"
+    run = _start_run(port, log)
+    try:
+        _wait_rows(log, 150, run)
+        run.send_signal(signal.SIGKILL)
+        run.wait(timeout=10)
+        lg = read_log(log)
+        assert not lg.complete and "incomplete" in lg.stop_reason
+        assert lg.n_rows >= 140
+        assert np.array_equal(lg.columns["period"], np.arange(lg.n_rows))
+        assert np.all(lg.columns["ok"] == 1)
+        time.sleep(0.5)  # > the 0.1 s watchdog, and no packet may feed it meanwhile
+        sdk_port = PortHandler(port)
+        assert sdk_port.setBaudRate(1_000_000)
+        ph = PacketHandler(2.0)
+        for dxl_id in (1, 2):
+            wd, res, _ = ph.read1ByteTxRx(sdk_port, dxl_id, 98)
+            assert res == 0 and wd == 0xFF  # Bus Watchdog reads -1: it stopped the servo
+            goal, res, _ = ph.read2ByteTxRx(sdk_port, dxl_id, 100)
+            assert res == 0 and goal == 0  # Goal PWM cleared: no drive
+        sdk_port.closePort()
+    finally:
+        if run.poll() is None:
+            run.kill()
+        emu.send_signal(signal.SIGINT)
+        emu.wait(timeout=10)
+
+
+def test_ctrl_c_stops_in_a_controlled_way(tmp_path):
+    emu, port = _start_emulator()
+    log = tmp_path / "interrupted.jsonl"
+    run = _start_run(port, log)
+    try:
+        _wait_rows(log, 100, run)
+        run.send_signal(signal.SIGINT)
+        out, err = run.communicate(timeout=30)
+        assert run.returncode == 130, (out, err)
+        lg = read_log(log)
+        assert lg.complete and "operator" in lg.stop_reason
+        assert lg.events_named("interrupt")
+        assert "stop" in set(lg.columns["phase"])
+        assert lg.end["summary"]["torque_on"] == [False, False], lg.end["summary"]
+        # the CLI summary and report work on it
+        r = CliRunner().invoke(cli, ["log", "show", str(log)])
+        assert r.exit_code == 0 and "operator" in r.output and "peak tracking error" in r.output
+    finally:
+        if run.poll() is None:
+            run.kill()
+        emu.send_signal(signal.SIGINT)
+        emu.wait(timeout=10)
+
+
+def test_cadel_report_writes_html_with_the_simulation(tmp_path):
+    from cadel.config import load_scenario
+    from cadel.hardware.session import run_session
+    from cadel.hardware.device import SimulatedDevice
+    from cadel.hardware.session import prepare_session
+
+    sc = load_scenario(
+        overrides=[SHORT, "session.rate_hz=200", "session.safety.overrun_factor=1000"]
+    )
+    plan = prepare_session(sc)
+    res = run_session(
+        plan, device=SimulatedDevice(plan.model, plan.dt_s), log_path=tmp_path / "sim.jsonl"
+    )
+    assert res.completed
+    r = CliRunner().invoke(cli, ["report", str(res.log_path), "--out", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    html = (tmp_path / "rep" / "report.html").read_text()
+    assert (
+        "cadel session report" in html
+        and "simulated: pid-thesis" in html
+        and "data:image/png" in html
+    )
+    m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert m["session"]["peak_error_elbow_deg"] > 0 and m["simulated"]["peak_error_elbow_deg"] > 0
