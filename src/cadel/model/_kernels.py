@@ -8,7 +8,7 @@ on how many rows run with it (a batch of N equals N single runs bit for bit).
 
 Parameter vectors (float64):
 
-``geo``  = ``[c0, rho, psi, l0, R]``: the cable geometry of
+``geo``  = ``[c0, rho, psi, l0, R, cos psi, sin psi]``: the cable geometry of
 :class:`~cadel.model.geometry.CableGeometry` (``l^2 = c0 - 2 rho sin(alpha + psi)``,
 ``theta = (l0 - l)/R``);
 ``mot``  = ``[k_t, k_e, R_a, L_a, F_m, I_m, k_drv, T_drv, tau_coulomb, friction_zone]``;
@@ -45,18 +45,6 @@ def elbow_from_motor(theta: float, geo: np.ndarray) -> float:
 
 
 @numba.njit(**_INL)
-def jacobian(alpha: float, geo: np.ndarray) -> tuple[float, float]:
-    """``J = dtheta/dalpha`` and ``dJ/dalpha`` at an elbow angle."""
-    c0, rho, psi, R = geo[0], geo[1], geo[2], geo[4]
-    s = math.sin(alpha + psi)
-    c = math.cos(alpha + psi)
-    l = math.sqrt(c0 - 2.0 * rho * s)
-    l1 = -rho * c / l
-    l2 = (rho * s - l1 * l1) / l
-    return -l1 / R, -l2 / R
-
-
-@numba.njit(**_INL)
 def armature(x: np.ndarray, u: np.ndarray, i: int, mot: np.ndarray, lay: np.ndarray) -> tuple[float, float]:
     """Armature voltage and current of motor ``i`` of a row (eqs 2.12, 2.15 with errata 3)."""
     n_dof, n_mot, has_drv, has_cur, coupled = lay[0], lay[1], lay[2], lay[3], lay[4]
@@ -83,6 +71,29 @@ def armature_rows(
 
 
 @numba.njit(**_INL)
+def pose_terms(theta: float, geo: np.ndarray) -> tuple[float, float, float]:
+    """``(J, dJ/dalpha, cos alpha)`` at a motor angle, with one square root.
+
+    ``sin(alpha + psi) = (c0 - l^2) / (2 rho)`` follows from the cable length
+    ``l = l0 - R theta`` and ``cos(alpha + psi) >= 0`` on the monotone branch, so no
+    inverse or direct trigonometric function is needed (same formulas as
+    :meth:`CableGeometry.motor_angle_derivatives`).
+    """
+    c0, rho, l0, R, cpsi, spsi = geo[0], geo[1], geo[3], geo[4], geo[5], geo[6]
+    l = l0 - R * theta
+    s = (c0 - l * l) / (2.0 * rho)
+    if s > 1.0:
+        s = 1.0
+    elif s < -1.0:
+        s = -1.0
+    c = math.sqrt(1.0 - s * s)
+    l1 = -rho * c / l
+    l2 = (rho * s - l1 * l1) / l
+    # cos(alpha) = cos((alpha + psi) - psi)
+    return -l1 / R, -l2 / R, c * cpsi + s * spsi
+
+
+@numba.njit(**_INL)
 def row_forces(
     x: np.ndarray, u: np.ndarray, geo: np.ndarray, mot: np.ndarray, lay: np.ndarray,
     ld: np.ndarray, lin: np.ndarray, oth: np.ndarray, inv_i: np.ndarray, dinv: np.ndarray,
@@ -90,7 +101,7 @@ def row_forces(
     """Torques of one row: the linear motor torque ``lin``, every other torque ``oth``,
     the inverse inertia ``inv_i`` and its slope with the elbow angle ``dinv`` per dof.
 
-    Returns the elbow angle (NaN for an uncoupled plant).
+    Returns the Jacobian ``J = dtheta/dalpha`` (NaN for an uncoupled plant).
     """
     n_dof, n_mot, coupled = lay[0], lay[1], lay[4]
     kt, fm, im = mot[0], mot[4], mot[5]
@@ -115,16 +126,15 @@ def row_forces(
             inv_i[d] = 1.0 / im
             dinv[d] = 0.0
         return math.nan
-    alpha = elbow_from_motor(x[0], geo)
-    J, Ja = jacobian(alpha, geo)
+    J, Ja, cos_a = pose_terms(x[0], geo)
     w = x[1]
     m, lc, ie, b = ld[0], ld[1], ld[2], ld[3]
-    tau_g = m * GRAVITY * lc * math.cos(alpha)
+    tau_g = m * GRAVITY * lc * cos_a
     oth[0] += -b * w / (J * J) - tau_g / J + ie * Ja * w * w / (J * J * J * J)
     s = 1.0 / (n_mot * im + ie / (J * J))
     inv_i[0] = s
     dinv[0] = s * s * 2.0 * ie * Ja / (J * J * J)
-    return alpha
+    return J
 
 
 @numba.njit(**_INL)
@@ -174,11 +184,10 @@ def step_row(
     vec = wk[o : o + nx + nu + n_dof]
     pred = wk[o + nx + nu + n_dof : o + 2 * nx + nu + n_dof]
     corr = wk[o + 2 * nx + nu + n_dof : o + 3 * nx + nu + n_dof]
-    alpha = row_forces(x, u, geo, mot, lay, ld, lin, oth, s0, ds0)
+    J = row_forces(x, u, geo, mot, lay, ld, lin, oth, s0, ds0)
     for d in range(n_dof):
         sm[d] = s0[d]
-    if not math.isnan(alpha):
-        J, _ = jacobian(alpha, geo)
+    if not math.isnan(J):
         # inverse inertia at the predicted mid-step pose
         sm[0] = s0[0] + ds0[0] * (x[1] / J) * (0.5 * dt)
     for i in range(nx):
@@ -235,7 +244,8 @@ def forces_rows(
     ds = np.empty(n_dof)
     shared = load.shape[0] == 1
     for r in range(X.shape[0]):
-        alpha[r] = row_forces(X[r], U[r], geo, mot, lay, load[0 if shared else r], lin, oth, inv[r], ds)
+        J = row_forces(X[r], U[r], geo, mot, lay, load[0 if shared else r], lin, oth, inv[r], ds)
+        alpha[r] = math.nan if math.isnan(J) else elbow_from_motor(X[r, 0], geo)
         for d in range(n_dof):
             acc[r, d] = inv[r, d] * (lin[d] + oth[d])
     return acc, inv, alpha

@@ -609,7 +609,10 @@ class NonlinearPlant:
     def _kernel_params(self) -> tuple[FloatArray, FloatArray, NDArray[np.int64], FloatArray]:
         if self._params is None:
             g, m, drv = self.model.geometry, self.model.motor, self.model.driver
-            geo = np.array([g._c0, g._rho, g._psi, g.length_at_zero_m, g.pulley_radius_m])
+            geo = np.array([
+                g._c0, g._rho, g._psi, g.length_at_zero_m, g.pulley_radius_m,
+                math.cos(g._psi), math.sin(g._psi),
+            ])
             mot = np.array([
                 m.torque_constant_nm_per_a, m.back_emf_v_s_per_rad, m.resistance_ohm,
                 m.inductance_h, m.friction_nm_s_per_rad, m.inertia_kg_m2, drv.gain,

@@ -15,7 +15,7 @@ import numba
 import numpy as np
 
 from cadel.control._kernel import controller_step_row
-from cadel.model._kernels import armature, row_forces, step_row
+from cadel.model._kernels import armature, elbow_from_motor, row_forces, step_row
 
 #: Columns of the recorded signals, per row and recorded sample.
 RECORD = (
@@ -47,7 +47,8 @@ def _record(
     mot: np.ndarray, lay: np.ndarray, ld: np.ndarray, lin: np.ndarray, oth: np.ndarray,
     inv: np.ndarray, ds: np.ndarray, out: np.ndarray,
 ) -> None:
-    alpha = row_forces(x, uvec, geo, mot, lay, ld, lin, oth, inv, ds)
+    row_forces(x, uvec, geo, mot, lay, ld, lin, oth, inv, ds)
+    alpha = elbow_from_motor(x[0], geo)
     acc = inv[0] * (lin[0] + oth[0])
     n_mot = lay[1]
     kt, fm, im, R = mot[0], mot[4], mot[5], geo[4]
