@@ -11,7 +11,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-_NB = {"cache": True, "nogil": True}
+_NB = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
 @numba.njit(**{**_NB, "inline": "always"})

@@ -24,7 +24,9 @@ import numba
 import numpy as np
 
 GRAVITY = 9.80665
-_NB = {"cache": True, "nogil": True, "fastmath": False}
+# error_model "numpy": a division by zero gives inf/NaN (caught by the loop's divergence
+# check) instead of raising, and removes a branch from every division.
+_NB = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 # Small per-row functions are inlined into their callers: a call between compiled
 # functions passes every array by reference count (atomic increments and decrements),
 # which costs more than the arithmetic here.

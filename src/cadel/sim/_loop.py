@@ -34,14 +34,14 @@ RECORD = (
 N_RECORD = len(RECORD)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _quantise(value: float, step: float, offset: float) -> float:
     if step <= 0.0:
         return value
     return (math.floor((value + offset) / step + 0.5)) * step - offset
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _record(
     x: np.ndarray, uvec: np.ndarray, u: float, v: float, th_meas: float, geo: np.ndarray,
     mot: np.ndarray, lay: np.ndarray, ld: np.ndarray, lin: np.ndarray, oth: np.ndarray,
@@ -75,7 +75,7 @@ def _record(
     out[10] = load0
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
+@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def run_loop(
     X0: np.ndarray, ref: np.ndarray, n_steps: int, dt: float, substeps: int,
     coeffs: np.ndarray, s_mid: float, s_half: float, geo: np.ndarray, mot: np.ndarray,
