@@ -34,16 +34,22 @@ _INL = {**_NB, "inline": "always"}
 
 
 @numba.njit(**_INL)
-def elbow_from_motor(theta: float, geo: np.ndarray) -> float:
-    """Elbow angle of a motor angle (closed form on the monotone branch)."""
-    c0, rho, psi, l0, R = geo[0], geo[1], geo[2], geo[3], geo[4]
-    l = l0 - R * theta
-    s = (c0 - l * l) / (2.0 * rho)
+def _length_and_sine(theta: float, geo: np.ndarray) -> tuple[float, float]:
+    """Cable length ``l = l0 - R theta`` and ``sin(alpha + psi) = (c0 - l^2) / (2 rho)``."""
+    l = geo[3] - geo[4] * theta
+    s = (geo[0] - l * l) / (2.0 * geo[1])
     if s > 1.0:
         s = 1.0
     elif s < -1.0:
         s = -1.0
-    return math.asin(s) - psi
+    return l, s
+
+
+@numba.njit(**_INL)
+def elbow_from_motor(theta: float, geo: np.ndarray) -> float:
+    """Elbow angle of a motor angle (closed form on the monotone branch)."""
+    _, s = _length_and_sine(theta, geo)
+    return math.asin(s) - geo[2]
 
 
 @numba.njit(**_INL)
@@ -81,13 +87,8 @@ def pose_terms(theta: float, geo: np.ndarray) -> tuple[float, float, float]:
     inverse or direct trigonometric function is needed (same formulas as
     :meth:`CableGeometry.motor_angle_derivatives`).
     """
-    c0, rho, l0, R, cpsi, spsi = geo[0], geo[1], geo[3], geo[4], geo[5], geo[6]
-    l = l0 - R * theta
-    s = (c0 - l * l) / (2.0 * rho)
-    if s > 1.0:
-        s = 1.0
-    elif s < -1.0:
-        s = -1.0
+    rho, R, cpsi, spsi = geo[1], geo[4], geo[5], geo[6]
+    l, s = _length_and_sine(theta, geo)
     c = math.sqrt(1.0 - s * s)
     l1 = -rho * c / l
     l2 = (rho * s - l1 * l1) / l
