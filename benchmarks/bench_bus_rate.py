@@ -20,14 +20,13 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
-import subprocess
 import sys
 import time
 
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
 from cadel.hardware import protocol as p
+from cadel.hardware.emulator import spawn_emulator_process
 from cadel.hardware import xl430
 
 BAUD = 1_000_000
@@ -64,14 +63,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=2000)
     args = ap.parse_args()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "cadel.cli.main", "emulate", "--ids", ",".join(map(str, IDS)),
-         "--baud", str(BAUD), "--wire-timing"],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    proc, port_name = spawn_emulator_process(IDS, baud=BAUD, wire_timing=True, coupled=False)
     try:
-        assert proc.stdout is not None
-        port_name = proc.stdout.readline().strip()
         port = PortHandler(port_name)
         if not port.setBaudRate(BAUD):
             raise SystemExit(f"could not open {port_name}")

@@ -22,10 +22,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
 import signal
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -33,6 +30,7 @@ import numpy as np
 
 from cadel.config import load_scenario
 from cadel.hardware import protocol as p
+from cadel.hardware.emulator import spawn_emulator_process
 from cadel.hardware.bus import FEEDBACK_LENGTH, INDIRECT_DATA_1, DynamixelBus
 from cadel.hardware.log import read_log
 from cadel.hardware.session import prepare_session, run_session
@@ -81,26 +79,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rates", default="200,500,1000,2000", help="target loop rates [Hz]")
     args = ap.parse_args()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    emu = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "cadel.cli.main",
-            "emulate",
-            "--ids",
-            "1,2",
-            "--baud",
-            str(BAUD),
-            "--wire-timing",
-            "--coupled",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-        env=env,
-    )
-    port = emu.stdout.readline().strip()
+    emu, port = spawn_emulator_process((1, 2), baud=BAUD, wire_timing=True, coupled=True)
     bus_hz, n_bytes = bus_limited_rate_hz()
     print(f"emulator on {port}, 2 x XL430 at {BAUD} baud with wire timing, Return Delay Time 0")
     print(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -16,6 +15,7 @@ from dynamixel_sdk import PacketHandler, PortHandler
 
 from cadel.cli.main import cli
 from cadel.errors import ConfigError
+from cadel.hardware.emulator import spawn_emulator_process
 from cadel.hardware.log import LogWriter, log_columns, read_log
 
 from session_helpers import SHORT
@@ -93,28 +93,7 @@ def test_columns_cover_both_motors():
 
 
 def _start_emulator():
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "cadel.cli.main",
-            "emulate",
-            "--ids",
-            "1,2",
-            "--baud",
-            "1000000",
-            "--wire-timing",
-            "--coupled",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    port = proc.stdout.readline().strip()
-    assert port.startswith("/dev/pts/"), proc.stderr.read()
-    return proc, port
+    return spawn_emulator_process((1, 2), baud=1_000_000, wire_timing=True, coupled=True)
 
 
 def _start_run(port, log, *extra):

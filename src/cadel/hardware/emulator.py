@@ -29,13 +29,17 @@ the host (as on a real bus).  If the host's rate cannot be read, every servo hea
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+import tempfile
 import termios
 import threading
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from cadel.errors import ConfigError
+from cadel.errors import BusError, ConfigError
 from cadel.hardware import protocol as p
 from cadel.hardware import xl430
 from cadel.hardware.faults import FaultState, corrupt
@@ -561,3 +565,41 @@ class Emulator:
         # servos' return delays are added by a zero-length pseudo answer each
         packet = p.encode_fast_status(blocks)
         return [(answers[0][0], packet)]
+
+
+def spawn_emulator_process(
+    ids: Sequence[int] = (1, 2),
+    *,
+    baud: int = 1_000_000,
+    wire_timing: bool = True,
+    coupled: bool = True,
+) -> tuple[subprocess.Popen[str], str]:
+    """Run ``cadel emulate`` in its own process; return the process and its port.
+
+    An emulator in another process is what a host program meets on a real bus: it
+    keeps running (and its servos' bus watchdogs keep counting) when the host process
+    dies, and it does not share the host's interpreter lock.  Stop it with
+    ``proc.terminate()``.
+
+    Raises
+    ------
+    BusError
+        If the emulator does not print a pseudo-terminal path.
+    """
+    cmd = [sys.executable, "-m", "cadel.cli.main", "emulate", "--ids", ",".join(map(str, ids)),
+           "--baud", str(int(baud))]
+    if wire_timing:
+        cmd.append("--wire-timing")
+    if coupled:
+        cmd.append("--coupled")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # stderr goes to a file, not a pipe nobody reads (a full pipe would block it)
+    err = tempfile.TemporaryFile(mode="w+")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
+    port = proc.stdout.readline().strip() if proc.stdout is not None else ""
+    if not port.startswith("/dev/"):
+        proc.kill()
+        proc.wait()
+        err.seek(0)
+        raise BusError(f"cadel emulate printed no port (got {port!r}): {err.read().strip()}")
+    return proc, port
