@@ -1,8 +1,10 @@
 """Compiled step of :class:`~cadel.control.base.LinearController`: one implementation.
 
 ``LinearController.step`` and the simulator's compiled closed loop both call
-:func:`controller_step_row`, so the controller that is simulated is the controller that
-runs on the motors.  Rows are processed independently in a fixed order (a batch of N
+:func:`controller_step_lanes`, so the controller that is simulated is the controller
+that runs on the motors.  Like the plant kernels (:mod:`cadel.model._kernels`) it works
+on *lanes*: ``X[i, r]`` is state ``i`` of row ``r``, every operation a loop over the
+rows, each row through the same IEEE operations whatever the batch (a batch of N
 equals N single runs bit for bit).
 """
 
@@ -15,35 +17,66 @@ _NB = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
 @numba.njit(**{**_NB, "inline": "always"})
-def controller_step_row(
-    x: np.ndarray, w: np.ndarray, Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray,
-    D: np.ndarray, Ld: np.ndarray, u_max: float, x_next: np.ndarray,
-) -> tuple[float, float]:
+def controller_output_lanes(
+    X: np.ndarray, W: np.ndarray, C: np.ndarray, D: np.ndarray, u_max: float,
+    Uo: np.ndarray, Vo: np.ndarray,
+) -> None:
+    """``v = C x + D w`` and ``u = clip(v, -u_max, u_max)`` of every row into ``Vo``, ``Uo``.
+
+    ``X`` (n_c, rows), ``W`` (7, rows).  Every product is a loop over the rows (zero
+    coefficients skipped, the same for every row).
+    """
+    nc = X.shape[0]
+    nw = W.shape[0]
+    L = W.shape[1]
+    for r in range(L):
+        Vo[r] = 0.0
+    for j in range(nc):
+        c = C[0, j]
+        if c != 0.0:
+            for r in range(L):
+                Vo[r] += c * X[j, r]
+    for j in range(nw):
+        c = D[0, j]
+        if c != 0.0:
+            for r in range(L):
+                Vo[r] += c * W[j, r]
+    for r in range(L):
+        Uo[r] = min(max(Vo[r], -u_max), u_max)
+
+
+@numba.njit(**{**_NB, "inline": "always"})
+def controller_step_lanes(
+    X: np.ndarray, W: np.ndarray, Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray,
+    D: np.ndarray, Ld: np.ndarray, u_max: float, XN: np.ndarray, Uo: np.ndarray,
+    Vo: np.ndarray,
+) -> None:
     """One sample of ``v = C x + D w; u = clip(v); x+ = Ad x + Bd w + Ld (u - v)``.
 
-    Returns ``(u, v)``: the saturated and the unsaturated command [V].  ``x_next`` may
-    not alias ``x``.
+    ``X`` (n_c, rows), ``W`` (7, rows) -> ``XN`` (may not alias ``X``), the saturated
+    ``Uo`` and unsaturated ``Vo`` commands (rows,) [V].
     """
-    nc = x.shape[0]
-    nw = w.shape[0]
-    v = 0.0
-    for j in range(nc):
-        v += C[0, j] * x[j]
-    for j in range(nw):
-        v += D[0, j] * w[j]
-    u = v
-    if u > u_max:
-        u = u_max
-    elif u < -u_max:
-        u = -u_max
+    nc = X.shape[0]
+    nw = W.shape[0]
+    L = W.shape[1]
+    controller_output_lanes(X, W, C, D, u_max, Uo, Vo)
     for i in range(nc):
-        acc = 0.0
+        for r in range(L):
+            XN[i, r] = 0.0
         for j in range(nc):
-            acc += Ad[i, j] * x[j]
+            c = Ad[i, j]
+            if c != 0.0:
+                for r in range(L):
+                    XN[i, r] += c * X[j, r]
         for j in range(nw):
-            acc += Bd[i, j] * w[j]
-        x_next[i] = acc + Ld[i, 0] * (u - v)
-    return u, v
+            c = Bd[i, j]
+            if c != 0.0:
+                for r in range(L):
+                    XN[i, r] += c * W[j, r]
+        c = Ld[i, 0]
+        if c != 0.0:
+            for r in range(L):
+                XN[i, r] += c * (Uo[r] - Vo[r])
 
 
 @numba.njit(**_NB)
@@ -51,11 +84,13 @@ def controller_step_rows(
     X: np.ndarray, W: np.ndarray, Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray,
     D: np.ndarray, Ld: np.ndarray, u_max: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`controller_step_row` for every row: ``(X_next, u, v)``."""
+    """:func:`controller_step_lanes` for row-major ``X`` (rows, n_c), ``W`` (rows, 7):
+    ``(X_next, u, v)``."""
     n = X.shape[0]
-    Xn = np.empty_like(X)
+    Xl = np.ascontiguousarray(X.T)
+    Wl = np.ascontiguousarray(W.T)
+    XN = np.empty_like(Xl)
     u = np.empty(n)
     v = np.empty(n)
-    for r in range(n):
-        u[r], v[r] = controller_step_row(X[r], W[r], Ad, Bd, C, D, Ld, u_max, Xn[r])
-    return Xn, u, v
+    controller_step_lanes(Xl, Wl, Ad, Bd, C, D, Ld, u_max, XN, u, v)
+    return np.ascontiguousarray(XN.T), u, v

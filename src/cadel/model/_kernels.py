@@ -1,10 +1,16 @@
-"""Compiled per-row kernels of the nonlinear plant: the single implementation of its dynamics.
+"""Compiled kernels of the nonlinear plant: the single implementation of its dynamics.
 
 :class:`cadel.model.plant.NonlinearPlant` calls these for every step and output, and the
 simulator's closed loop (:mod:`cadel.sim.engine`) calls the same functions from its own
 compiled loop, so the simulator, the emulator and the tests run one copy of the physics.
-Rows are independent and processed in a fixed order, so a row's result does not depend
-on how many rows run with it (a batch of N equals N single runs bit for bit).
+
+Layout: *lanes*.  A batch is stored variable-major, ``X[i, r]`` = state ``i`` of row
+``r`` (shape ``(n_x, rows)``), and every kernel is a sequence of loops over the rows.
+The rows of a loop are independent, so the processor overlaps them (and the compiler
+turns them into SIMD instructions) instead of waiting on the latency of one row's
+chain of divisions and square roots.  Every row still goes through exactly the same
+IEEE operations in the same order whatever the batch (no fused multiply-adds,
+no reassociation: ``fastmath`` is off), so a batch of N equals N single runs bit for bit.
 
 Parameter vectors (float64):
 
@@ -13,7 +19,11 @@ Parameter vectors (float64):
 ``theta = (l0 - l)/R``);
 ``mot``  = ``[k_t, k_e, R_a, L_a, F_m, I_m, k_drv, T_drv, tau_coulomb, friction_zone]``;
 ``lay``  = ``[n_dof, n_motors, has_driver, has_current, coupled]`` (int64);
-``load`` = array (n_rows, 4) of ``[m, l_c, I_e, b]`` per row (1 row = shared by all).
+``LD``   = array (4, rows) of ``[m, l_c, I_e, b]`` per row (forearm load of each row).
+
+The exact step blocks (see :meth:`NonlinearPlant.discretise`) come split into the
+entries that do not depend on the inverse inertia, ``c0`` (n_x, n_c), and those that
+do, ``var`` (n_var, 2) indices with their monomial coefficients ``cvar`` (K, n_var).
 """
 
 from __future__ import annotations
@@ -27,210 +37,302 @@ GRAVITY = 9.80665
 # error_model "numpy": a division by zero gives inf/NaN (caught by the loop's divergence
 # check) instead of raising, and removes a branch from every division.
 _NB = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
-# Small per-row functions are inlined into their callers: a call between compiled
-# functions passes every array by reference count (atomic increments and decrements),
-# which costs more than the arithmetic here.
+# Small functions are inlined into their callers: a call between compiled functions
+# passes every array by reference count, which costs more than the arithmetic here.
 _INL = {**_NB, "inline": "always"}
+
+def forces_rows_count(n_dof: int) -> int:
+    """Rows of the forces array ``F``: the linear motor torque, every other torque, the
+    inverse inertia and its slope with the elbow angle (``n_dof`` rows each), then the
+    Jacobian ``J = dtheta/dalpha`` and ``1/J`` (NaN when uncoupled)."""
+    return 4 * n_dof + 2
 
 
 @numba.njit(**_INL)
-def _length_and_sine(theta: float, geo: np.ndarray) -> tuple[float, float]:
-    """Cable length ``l = l0 - R theta`` and ``sin(alpha + psi) = (c0 - l^2) / (2 rho)``."""
-    l = geo[3] - geo[4] * theta
-    s = (geo[0] - l * l) / (2.0 * geo[1])
-    if s > 1.0:
-        s = 1.0
-    elif s < -1.0:
-        s = -1.0
-    return l, s
+def _sine(theta: float, c0: float, i2rho: float, l0: float, R: float) -> tuple[float, float]:
+    """Cable length ``l = l0 - R theta`` and ``sin(alpha + psi) = (c0 - l^2) / (2 rho)``
+    (``i2rho = 1 / (2 rho)``), clipped to [-1, 1]."""
+    l = l0 - R * theta
+    s = (c0 - l * l) * i2rho
+    return l, min(max(s, -1.0), 1.0)
 
 
 @numba.njit(**_INL)
 def elbow_from_motor(theta: float, geo: np.ndarray) -> float:
     """Elbow angle of a motor angle (closed form on the monotone branch)."""
-    _, s = _length_and_sine(theta, geo)
+    _, s = _sine(theta, geo[0], 0.5 / geo[1], geo[3], geo[4])
     return math.asin(s) - geo[2]
 
 
 @numba.njit(**_INL)
-def armature(x: np.ndarray, u: np.ndarray, i: int, mot: np.ndarray, lay: np.ndarray) -> tuple[float, float]:
-    """Armature voltage and current of motor ``i`` of a row (eqs 2.12, 2.15 with errata 3)."""
-    n_dof, n_mot, has_drv, has_cur, coupled = lay[0], lay[1], lay[2], lay[3], lay[4]
-    off_u = 2 * n_dof
-    off_i = off_u + (n_mot if has_drv else 0)
-    ua = x[off_u + i] if has_drv else mot[6] * u[i]
-    if has_cur:
-        return ua, x[off_i + i]
-    w = x[n_dof + (0 if coupled else i)]
-    return ua, (ua - mot[1] * w) / mot[2]
-
-
-@numba.njit(**_NB)
-def armature_rows(
-    X: np.ndarray, U: np.ndarray, mot: np.ndarray, lay: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Armature voltage and current of every motor of every row, shapes (rows, n_motors)."""
-    ua = np.empty(U.shape)
-    cur = np.empty(U.shape)
-    for r in range(X.shape[0]):
-        for i in range(U.shape[1]):
-            ua[r, i], cur[r, i] = armature(X[r], U[r], i, mot, lay)
-    return ua, cur
-
-
-@numba.njit(**_INL)
-def pose_terms(theta: float, geo: np.ndarray) -> tuple[float, float, float]:
+def pose_terms(
+    theta: float, c0: float, rho: float, i2rho: float, l0: float, R: float, iR: float,
+    cpsi: float, spsi: float,
+) -> tuple[float, float, float]:
     """``(J, dJ/dalpha, cos alpha)`` at a motor angle, with one square root.
 
     ``sin(alpha + psi) = (c0 - l^2) / (2 rho)`` follows from the cable length
     ``l = l0 - R theta`` and ``cos(alpha + psi) >= 0`` on the monotone branch, so no
     inverse or direct trigonometric function is needed (same formulas as
-    :meth:`CableGeometry.motor_angle_derivatives`).
+    :meth:`CableGeometry.motor_angle_derivatives`).  The geometry comes as scalars
+    (``geo`` unpacked once, outside the loops over rows).
     """
-    rho, R, cpsi, spsi = geo[1], geo[4], geo[5], geo[6]
-    l, s = _length_and_sine(theta, geo)
+    l, s = _sine(theta, c0, i2rho, l0, R)
     c = math.sqrt(1.0 - s * s)
-    l1 = -rho * c / l
-    l2 = (rho * s - l1 * l1) / l
+    il = 1.0 / l
+    l1 = -rho * c * il
+    l2 = (rho * s - l1 * l1) * il
     # cos(alpha) = cos((alpha + psi) - psi)
-    return -l1 / R, -l2 / R, c * cpsi + s * spsi
+    return -l1 * iR, -l2 * iR, c * cpsi + s * spsi
 
 
 @numba.njit(**_INL)
-def row_forces(
-    x: np.ndarray, u: np.ndarray, geo: np.ndarray, mot: np.ndarray, lay: np.ndarray,
-    ld: np.ndarray, lin: np.ndarray, oth: np.ndarray, inv_i: np.ndarray, dinv: np.ndarray,
-) -> float:
-    """Torques of one row: the linear motor torque ``lin``, every other torque ``oth``,
-    the inverse inertia ``inv_i`` and its slope with the elbow angle ``dinv`` per dof.
+def armature_lanes(
+    X: np.ndarray, U: np.ndarray, i: int, mot: np.ndarray, lay: np.ndarray, T: np.ndarray
+) -> None:
+    """Armature voltage ``T[0]`` and current ``T[1]`` of motor ``i`` of every row
+    (eqs 2.12, 2.15 with errata 3)."""
+    n_dof, n_mot, has_drv, has_cur, coupled = lay[0], lay[1], lay[2], lay[3], lay[4]
+    L = X.shape[1]
+    off_u = 2 * n_dof
+    off_i = off_u + (n_mot if has_drv else 0)
+    iw = n_dof + (0 if coupled else i)
+    kd, ke, ira = mot[6], mot[1], 1.0 / mot[2]
+    if has_drv:
+        for r in range(L):
+            T[0, r] = X[off_u + i, r]
+    else:
+        for r in range(L):
+            T[0, r] = kd * U[i, r]
+    if has_cur:
+        for r in range(L):
+            T[1, r] = X[off_i + i, r]
+    else:
+        for r in range(L):
+            T[1, r] = (T[0, r] - ke * X[iw, r]) * ira
 
-    Returns the Jacobian ``J = dtheta/dalpha`` (NaN for an uncoupled plant).
-    """
-    n_dof, n_mot, coupled = lay[0], lay[1], lay[4]
+
+@numba.njit(**_INL)
+def forces_lanes(
+    X: np.ndarray, U: np.ndarray, geo: np.ndarray, mot: np.ndarray, lay: np.ndarray,
+    LD: np.ndarray, F: np.ndarray, T: np.ndarray,
+) -> None:
+    """Torques, inverse inertia and Jacobian of every row into ``F`` (rows of
+    :func:`forces_rows_count`); ``T`` (2, rows) is scratch."""
+    nd, n_mot, coupled = lay[0], lay[1], lay[4]
     kt, fm, im = mot[0], mot[4], mot[5]
-    tc, zone = mot[8], mot[9]
-    for d in range(n_dof):
-        lin[d] = 0.0
-        oth[d] = 0.0
+    tc, izone = mot[8], 1.0 / mot[9]
+    L = X.shape[1]
+    for d in range(nd):
+        for r in range(L):
+            F[d, r] = 0.0
+            F[nd + d, r] = 0.0
     for i in range(n_mot):
         d = 0 if coupled else i
-        w = x[n_dof + d]
-        _, cur = armature(x, u, i, mot, lay)
-        lin[d] += kt * cur - fm * w
+        iw = nd + d
+        armature_lanes(X, U, i, mot, lay, T)
+        for r in range(L):
+            F[d, r] += kt * T[1, r] - fm * X[iw, r]
         if tc > 0.0:
-            r = w / zone
-            if r > 1.0:
-                r = 1.0
-            elif r < -1.0:
-                r = -1.0
-            oth[d] -= tc * r
+            for r in range(L):
+                q = min(max(X[iw, r] * izone, -1.0), 1.0)
+                F[nd + d, r] -= tc * q
     if not coupled:
-        for d in range(n_dof):
-            inv_i[d] = 1.0 / im
-            dinv[d] = 0.0
-        return math.nan
-    J, Ja, cos_a = pose_terms(x[0], geo)
-    w = x[1]
-    m, lc, ie, b = ld[0], ld[1], ld[2], ld[3]
-    tau_g = m * GRAVITY * lc * cos_a
-    oth[0] += -b * w / (J * J) - tau_g / J + ie * Ja * w * w / (J * J * J * J)
-    s = 1.0 / (n_mot * im + ie / (J * J))
-    inv_i[0] = s
-    dinv[0] = s * s * 2.0 * ie * Ja / (J * J * J)
-    return J
+        for d in range(nd):
+            for r in range(L):
+                F[2 * nd + d, r] = 1.0 / im
+                F[3 * nd + d, r] = 0.0
+        for r in range(L):
+            F[4 * nd, r] = math.nan
+            F[4 * nd + 1, r] = math.nan
+        return
+    nim = n_mot * im
+    c0, rho, l0, R, cpsi, spsi = geo[0], geo[1], geo[3], geo[4], geo[5], geo[6]
+    i2rho, iR = 0.5 / rho, 1.0 / R
+    for r in range(L):
+        J, Ja, cos_a = pose_terms(X[0, r], c0, rho, i2rho, l0, R, iR, cpsi, spsi)
+        w = X[1, r]
+        ie = LD[2, r]
+        iJ = 1.0 / J
+        iJ2 = iJ * iJ
+        tau_g = LD[0, r] * GRAVITY * LD[1, r] * cos_a
+        F[nd, r] += -LD[3, r] * w * iJ2 - tau_g * iJ + ie * Ja * w * w * (iJ2 * iJ2)
+        s = 1.0 / (nim + ie * iJ2)
+        F[2 * nd, r] = s
+        F[3 * nd, r] = s * s * 2.0 * ie * Ja * (iJ2 * iJ)
+        F[4 * nd, r] = J
+        F[4 * nd + 1, r] = iJ
+
+
+def step_scratch(nx: int, n_dof: int, n_var: int, rows: int) -> tuple[np.ndarray, ...]:
+    """Work arrays ``(F, T, SM, M, P, N0, DN, HA, HB)`` of :func:`step_lanes` for ``rows``
+    lanes (``HA``, ``HB`` carry the history of the multistep form between steps)."""
+    e = np.empty
+    nd = (n_dof, rows)
+    return (
+        e((forces_rows_count(n_dof), rows)), e((2, rows)), e(nd), e((max(n_var, 1), rows)),
+        e((nx, rows)), e(nd), e(nd), e(nd), e(nd),
+    )
 
 
 @numba.njit(**_INL)
-def _blocks_at(coeffs: np.ndarray, z: float, M: np.ndarray) -> None:
-    """``M = sum_k z^k C_k``: the exact step blocks at one inverse inertia (Horner in z).
-
-    Every entry is an independent Horner chain, so the loop runs at throughput rather
-    than at the latency of one long dependent sum.
-    """
-    K, nx, nc = coeffs.shape[0], coeffs.shape[1], coeffs.shape[2]
-    for i in range(nx):
-        for j in range(nc):
-            M[i, j] = coeffs[K - 1, i, j]
-    for k in range(K - 2, -1, -1):
-        for i in range(nx):
-            for j in range(nc):
-                M[i, j] = M[i, j] * z + coeffs[k, i, j]
-
-
-def scratch_size(nx: int, nu: int, n_dof: int) -> int:
-    """Length of the work buffer :func:`step_row` needs (the blocks matrix is separate)."""
-    return 8 * n_dof + 3 * nx + nu + n_dof
-
-
-@numba.njit(**_INL)
-def step_row(
-    x: np.ndarray, u: np.ndarray, dt: float, coeffs: np.ndarray, s_mid: float, s_half: float,
-    geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, ld: np.ndarray, out: np.ndarray,
-    wk: np.ndarray, M: np.ndarray,
+def step_lanes(
+    X: np.ndarray, U: np.ndarray, dt: float, c0: np.ndarray, var: np.ndarray,
+    cvar: np.ndarray, s_mid: float, s_half: float, geo: np.ndarray, mot: np.ndarray,
+    lay: np.ndarray, LD: np.ndarray, refresh: bool, history: bool, OUT: np.ndarray,
+    F: np.ndarray, T: np.ndarray, SM: np.ndarray, M: np.ndarray, P: np.ndarray,
+    N0: np.ndarray, DN: np.ndarray, HA: np.ndarray, HB: np.ndarray,
 ) -> None:
-    """One exact-linear / ETD2 step of one row (see :meth:`NonlinearPlant.step`).
+    """One exact-linear / ETD2 step of every row (see :meth:`NonlinearPlant.step`).
 
-    ``wk`` is a work buffer of :func:`scratch_size` floats and ``M`` one of the shape of
-    ``coeffs[0]`` (no allocation per step).
+    ``X`` (n_x, rows) -> ``OUT`` (may not alias ``X``); ``U`` (n_motors, rows) held
+    voltages.  The arguments after ``OUT`` are the work arrays of :func:`step_scratch`:
+    the exact step blocks ``[Phi, Gamma_B, Gamma1_G, Gamma2_G/h]`` of a row are the
+    constant ``c0`` plus the fitted entries ``var`` whose values for each row ``M``
+    (n_var, rows) holds; ``F`` ends with the forces at the start of the step.
+
+    The linear part is integrated exactly for the inverse inertia ``SM`` of each row.
+    With ``refresh`` it is set to the value at the predicted mid-step pose and ``M``
+    re-evaluated; without, the previous step's ``SM`` and ``M`` are kept (they must
+    exist) and the small difference between the actual inverse inertia and ``SM`` is
+    carried by the nonlinear term ``N``.  ``N`` varies linearly across the step; its
+    slope comes from
+
+    * ``history=False``: a predictor step and a second evaluation of the forces at its
+      end (ETD2RK, Cox & Matthews 2002), for a first step or a lone step;
+    * ``history=True``: the previous step's forces kept in ``HA``, ``HB`` (ETD2 in its
+      multistep form, Cox & Matthews 2002 eq. 6): one evaluation of the forces a step.
     """
-    n_dof = lay[0]
-    nx = x.shape[0]
-    nu = u.shape[0]
-    lin = wk[0:n_dof]
-    oth = wk[n_dof : 2 * n_dof]
-    s0 = wk[2 * n_dof : 3 * n_dof]
-    ds0 = wk[3 * n_dof : 4 * n_dof]
-    sm = wk[4 * n_dof : 5 * n_dof]
-    n0 = wk[5 * n_dof : 6 * n_dof]
-    dn = wk[6 * n_dof : 7 * n_dof]
-    o = 8 * n_dof
-    vec = wk[o : o + nx + nu + n_dof]
-    pred = wk[o + nx + nu + n_dof : o + 2 * nx + nu + n_dof]
-    corr = wk[o + 2 * nx + nu + n_dof : o + 3 * nx + nu + n_dof]
-    J = row_forces(x, u, geo, mot, lay, ld, lin, oth, s0, ds0)
-    for d in range(n_dof):
-        sm[d] = s0[d]
-    if not math.isnan(J):
-        # inverse inertia at the predicted mid-step pose
-        sm[0] = s0[0] + ds0[0] * (x[1] / J) * (0.5 * dt)
+    nd = lay[0]
+    nx = X.shape[0]
+    nu = U.shape[0]
+    L = X.shape[1]
+    nv = nx + nu + nd
+    K = cvar.shape[0]
+    n_var = var.shape[0]
+    forces_lanes(X, U, geo, mot, lay, LD, F, T)
+    if refresh:
+        h2 = 0.5 * dt
+        for d in range(nd):
+            for r in range(L):
+                SM[d, r] = F[2 * nd + d, r]
+        if lay[4]:
+            # inverse inertia at the predicted mid-step pose
+            for r in range(L):
+                SM[0, r] = F[2 * nd, r] + F[3 * nd, r] * (X[1, r] * F[4 * nd + 1, r]) * h2
+        # the fitted entries of the exact blocks at each row's inverse inertia (Horner in z)
+        if s_half > 0.0:
+            for r in range(L):
+                P[0, r] = min(max((SM[0, r] - s_mid) / s_half, -1.0), 1.0)
+        else:
+            for r in range(L):
+                P[0, r] = 0.0
+        for p in range(n_var):
+            c = cvar[K - 1, p]
+            for r in range(L):
+                M[p, r] = c
+            for k in range(K - 2, -1, -1):
+                c = cvar[k, p]
+                for r in range(L):
+                    M[p, r] = M[p, r] * P[0, r] + c
+    # N at the start, as s (tau_lin + tau_other) - SM tau_lin
+    for d in range(nd):
+        for r in range(L):
+            a = F[2 * nd + d, r] * (F[d, r] + F[nd + d, r])
+            b = F[d, r]
+            N0[d, r] = a - SM[d, r] * b
+            if history:
+                # N of the previous step, split with this step's SM
+                DN[d, r] = N0[d, r] - (HA[d, r] - SM[d, r] * HB[d, r])
+            HA[d, r] = a
+            HB[d, r] = b
+    # the step with N held at N0: constant entries of the blocks, then the fitted ones
     for i in range(nx):
-        vec[i] = x[i]
-    for i in range(nu):
-        vec[nx + i] = u[i]
-    for d in range(n_dof):
-        n0[d] = s0[d] * (lin[d] + oth[d]) - sm[d] * lin[d]
-        vec[nx + nu + d] = n0[d]
-    z = (sm[0] - s_mid) / s_half if s_half > 0.0 else 0.0
-    _blocks_at(coeffs, z, M)
-    nv = nx + nu + n_dof
+        for r in range(L):
+            P[i, r] = 0.0
+        for j in range(nx):
+            c = c0[i, j]
+            if c != 0.0:
+                for r in range(L):
+                    P[i, r] += c * X[j, r]
+        for j in range(nu):
+            c = c0[i, nx + j]
+            if c != 0.0:
+                for r in range(L):
+                    P[i, r] += c * U[j, r]
+        for d in range(nd):
+            c = c0[i, nx + nu + d]
+            if c != 0.0:
+                for r in range(L):
+                    P[i, r] += c * N0[d, r]
+    for p in range(n_var):
+        i, j = var[p, 0], var[p, 1]
+        if j < nx:
+            for r in range(L):
+                P[i, r] += M[p, r] * X[j, r]
+        elif j < nx + nu:
+            for r in range(L):
+                P[i, r] += M[p, r] * U[j - nx, r]
+        elif j < nv:
+            for r in range(L):
+                P[i, r] += M[p, r] * N0[j - nx - nu, r]
+    if not history:
+        # the change of N over the step from its value at the predicted end (ETD2RK)
+        forces_lanes(P, U, geo, mot, lay, LD, F, T)
+        for d in range(nd):
+            for r in range(L):
+                DN[d, r] = F[2 * nd + d, r] * (F[d, r] + F[nd + d, r]) - SM[d, r] * F[d, r] - N0[d, r]
     for i in range(nx):
-        acc = 0.0
-        for j in range(nv):
-            acc += M[i, j] * vec[j]
-        pred[i] = acc
-    row_forces(pred, u, geo, mot, lay, ld, lin, oth, s0, ds0)
-    for d in range(n_dof):
-        dn[d] = s0[d] * (lin[d] + oth[d]) - sm[d] * lin[d] - n0[d]
-    for i in range(nx):
-        acc = 0.0
-        for d in range(n_dof):
-            acc += M[i, nv + d] * dn[d]
-        out[i] = pred[i] + acc
+        for r in range(L):
+            OUT[i, r] = P[i, r]
+        for d in range(nd):
+            c = c0[i, nv + d]
+            if c != 0.0:
+                for r in range(L):
+                    OUT[i, r] += c * DN[d, r]
+    for p in range(n_var):
+        i, j = var[p, 0], var[p, 1]
+        if j >= nv:
+            for r in range(L):
+                OUT[i, r] += M[p, r] * DN[j - nv, r]
+
+
+# -- row-major entry points for NonlinearPlant (and the emulator through it) ---------------
+@numba.njit(**_NB)
+def _load_lanes(load: np.ndarray, rows: int) -> np.ndarray:
+    LD = np.empty((4, rows))
+    shared = load.shape[0] == 1
+    for r in range(rows):
+        for q in range(4):
+            LD[q, r] = load[0 if shared else r, q]
+    return LD
 
 
 @numba.njit(**_NB)
 def step_rows(
-    X: np.ndarray, U: np.ndarray, dt: float, coeffs: np.ndarray, s_mid: float, s_half: float,
-    geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, load: np.ndarray,
+    X: np.ndarray, U: np.ndarray, dt: float, c0: np.ndarray, var: np.ndarray,
+    cvar: np.ndarray, s_mid: float, s_half: float, geo: np.ndarray, mot: np.ndarray,
+    lay: np.ndarray, load: np.ndarray,
 ) -> np.ndarray:
-    """:func:`step_row` for every row of ``X`` (rows share the load if ``load`` has one row)."""
-    out = np.empty_like(X)
-    shared = load.shape[0] == 1
-    wk = np.empty(8 * lay[0] + 3 * X.shape[1] + U.shape[1] + lay[0])
-    M = np.empty((coeffs.shape[1], coeffs.shape[2]))
-    for r in range(X.shape[0]):
-        step_row(X[r], U[r], dt, coeffs, s_mid, s_half, geo, mot, lay, load[0 if shared else r], out[r], wk, M)
-    return out
+    """:func:`step_lanes` for row-major ``X`` (rows, n_x), ``U`` (rows, n_motors)."""
+    rows, nx = X.shape
+    nd = lay[0]
+    Xl = np.ascontiguousarray(X.T)
+    Ul = np.ascontiguousarray(U.T)
+    OUT = np.empty((nx, rows))
+    LD = _load_lanes(load, rows)
+    F = np.empty((4 * nd + 2, rows))
+    T = np.empty((2, rows))
+    SM = np.empty((nd, rows))
+    M = np.empty((max(var.shape[0], 1), rows))
+    P = np.empty((nx, rows))
+    N0 = np.empty((nd, rows))
+    DN = np.empty((nd, rows))
+    HA = np.empty((nd, rows))
+    HB = np.empty((nd, rows))
+    step_lanes(Xl, Ul, dt, c0, var, cvar, s_mid, s_half, geo, mot, lay, LD, True, False, OUT,
+               F, T, SM, M, P, N0, DN, HA, HB)
+    return np.ascontiguousarray(OUT.T)
 
 
 @numba.njit(**_NB)
@@ -238,17 +340,39 @@ def forces_rows(
     X: np.ndarray, U: np.ndarray, geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, load: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per row: the full acceleration of each dof, the inverse inertia and the elbow angle."""
-    n_dof = lay[0]
-    acc = np.empty((X.shape[0], n_dof))
-    inv = np.empty((X.shape[0], n_dof))
-    alpha = np.empty(X.shape[0])
-    lin = np.empty(n_dof)
-    oth = np.empty(n_dof)
-    ds = np.empty(n_dof)
-    shared = load.shape[0] == 1
-    for r in range(X.shape[0]):
-        J = row_forces(X[r], U[r], geo, mot, lay, load[0 if shared else r], lin, oth, inv[r], ds)
+    rows = X.shape[0]
+    nd = lay[0]
+    Xl = np.ascontiguousarray(X.T)
+    Ul = np.ascontiguousarray(U.T)
+    F = np.empty((4 * nd + 2, rows))
+    T = np.empty((2, rows))
+    forces_lanes(Xl, Ul, geo, mot, lay, _load_lanes(load, rows), F, T)
+    acc = np.empty((rows, nd))
+    inv = np.empty((rows, nd))
+    alpha = np.empty(rows)
+    for r in range(rows):
+        J = F[4 * nd, r]
         alpha[r] = math.nan if math.isnan(J) else elbow_from_motor(X[r, 0], geo)
-        for d in range(n_dof):
-            acc[r, d] = inv[r, d] * (lin[d] + oth[d])
+        for d in range(nd):
+            inv[r, d] = F[2 * nd + d, r]
+            acc[r, d] = F[2 * nd + d, r] * (F[d, r] + F[nd + d, r])
     return acc, inv, alpha
+
+
+@numba.njit(**_NB)
+def armature_rows(
+    X: np.ndarray, U: np.ndarray, mot: np.ndarray, lay: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Armature voltage and current of every motor of every row, shapes (rows, n_motors)."""
+    rows = X.shape[0]
+    Xl = np.ascontiguousarray(X.T)
+    Ul = np.ascontiguousarray(U.T)
+    T = np.empty((2, rows))
+    ua = np.empty(U.shape)
+    cur = np.empty(U.shape)
+    for i in range(U.shape[1]):
+        armature_lanes(Xl, Ul, i, mot, lay, T)
+        for r in range(rows):
+            ua[r, i] = T[0, r]
+            cur[r, i] = T[1, r]
+    return ua, cur

@@ -343,6 +343,56 @@ class _Layout:
         return self.current.stop
 
 
+def fit_in_inverse_inertia(
+    blocks: Any, s_lo: float, s_hi: float, tol: float = 1e-13
+) -> tuple[FloatArray, float, float]:
+    """Polynomial fit of exact step blocks over the inverse inertia ``s`` in [s_lo, s_hi].
+
+    ``blocks(s)`` returns an array (an entire function of ``s``: a matrix exponential);
+    the fit is interpolation at Chebyshev nodes of growing degree until it matches
+    ``blocks`` to ``tol`` (relative) at check points.
+
+    Returns
+    -------
+    coeffs : ndarray, shape (K, *blocks(s).shape)
+        Monomial coefficients in the normalised ``z = (s - s_mid) / s_half``.
+    s_mid, s_half : float
+    """
+    s_mid, s_half = 0.5 * (s_lo + s_hi), 0.5 * (s_hi - s_lo)
+    if s_half <= 0:
+        return np.asarray(blocks(s_mid))[None], s_mid, s_half
+    for deg in (6, 9, 12, 16, 20):
+        nodes = np.cos(np.pi * (np.arange(deg + 1) + 0.5) / (deg + 1))
+        vals = np.stack([blocks(s_mid + s_half * z) for z in nodes])
+        V = np.vander(nodes, deg + 1, increasing=True)
+        coeffs = np.linalg.solve(V, vals.reshape(deg + 1, -1)).reshape((deg + 1,) + vals.shape[1:])
+        worst = 0.0
+        for z in np.linspace(-1, 1, 7):
+            exact = blocks(s_mid + s_half * z)
+            approx = np.tensordot(z ** np.arange(deg + 1), coeffs, axes=1)
+            worst = max(worst, float(np.max(np.abs(approx - exact)) / max(1.0, np.max(np.abs(exact)))))
+        if worst < tol:
+            break
+    return coeffs, s_mid, s_half
+
+
+def split_blocks(coeffs: FloatArray) -> tuple[FloatArray, NDArray[np.int64], FloatArray]:
+    """Split a fit of :func:`fit_in_inverse_inertia` for the kernel: ``(c0, var, cvar)``.
+
+    Entries that do not change over the range (driver and electrical rows, the angle
+    column: about half of them) form one constant ``c0`` (n, m); the others are kept
+    as indices ``var`` (n_var, 2) with their monomial coefficients ``cvar`` (K, n_var),
+    so a step evaluates only the polynomials that matter.
+    """
+    scale = np.maximum(1.0, np.abs(coeffs[0]))
+    varying = np.max(np.abs(coeffs[1:]), axis=0, initial=0.0) > 1e-15 * scale
+    c0 = np.ascontiguousarray(np.where(varying, 0.0, coeffs[0]))
+    var = np.ascontiguousarray(np.argwhere(varying).astype(np.int64).reshape(-1, 2))
+    cvar = np.ascontiguousarray(coeffs[:, varying]).reshape(coeffs.shape[0], -1)
+    return c0, var, cvar
+
+
+
 class NonlinearPlant:
     """The device's nonlinear dynamics, batched, integrated exactly in its linear part.
 
@@ -417,7 +467,7 @@ class NonlinearPlant:
             _, J0, _, _ = model.geometry.motor_angle_derivatives(model.geometry.zero_elbow_angle_rad)
             i_nom += float(self._ie[0]) / float(J0) ** 2
         self._i_nom = i_nom
-        self._cache: dict[tuple[float, int], tuple[FloatArray, ...]] = {}
+        self._cache: dict[tuple[float, object], tuple] = {}
         self._params: tuple | None = None
         self._rhs: tuple[FloatArray, FloatArray] | None = None
 
@@ -487,7 +537,7 @@ class NonlinearPlant:
             )
 
     # -- exact discretisation ------------------------------------------------------------
-    def _matrices(self, inv_inertia: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def linear_matrices(self, inv_inertia: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Continuous ``A`` (n_x, n_x), ``B`` (n_x, n_motors), ``G`` (n_x, n_dof) for a
         frozen inverse inertia ``s = 1/I_dof`` of every dof.
 
@@ -536,7 +586,7 @@ class NonlinearPlant:
         ``x' = A x + B u + G N(t)`` exactly for ``u`` constant and ``N`` linear in time
         (one augmented matrix exponential).
         """
-        A, B, G = self._matrices(inv_inertia)
+        A, B, G = self.linear_matrices(inv_inertia)
         nx, nu, ng = A.shape[0], B.shape[1], G.shape[1]
         size = nx + nu + 2 * ng
         M = np.zeros((size, size))
@@ -549,7 +599,7 @@ class NonlinearPlant:
         out[:, nx + nu + ng :] /= dt_s
         return out
 
-    def _inv_inertia_range(self) -> tuple[float, float]:
+    def inv_inertia_range(self) -> tuple[float, float]:
         """Bounds of ``s = 1/I_dof`` over the reachable poses of every load variant."""
         m = self.model
         mot_per_dof = self.n_motors if self.coupled else 1
@@ -584,24 +634,8 @@ class NonlinearPlant:
         if key in self._cache:
             c, s_mid, s_half = self._cache[key]
             return c, float(s_mid), float(s_half)
-        s_lo, s_hi = self._inv_inertia_range()
-        s_mid, s_half = 0.5 * (s_lo + s_hi), 0.5 * (s_hi - s_lo)
-        if s_half <= 0:
-            coeffs = self._exact_blocks(s_mid, dt_s)[None]
-        else:
-            for deg in (6, 9, 12, 16, 20):
-                nodes = np.cos(np.pi * (np.arange(deg + 1) + 0.5) / (deg + 1))
-                vals = np.stack([self._exact_blocks(s_mid + s_half * z, dt_s) for z in nodes])
-                V = np.vander(nodes, deg + 1, increasing=True)
-                coeffs = np.linalg.solve(V, vals.reshape(deg + 1, -1)).reshape((deg + 1,) + vals.shape[1:])
-                z_chk = np.linspace(-1, 1, 7)
-                worst = 0.0
-                for z in z_chk:
-                    exact = self._exact_blocks(s_mid + s_half * z, dt_s)
-                    approx = np.tensordot(z ** np.arange(deg + 1), coeffs, axes=1)
-                    worst = max(worst, float(np.max(np.abs(approx - exact)) / max(1.0, np.max(np.abs(exact)))))
-                if worst < 1e-13:
-                    break
+        s_lo, s_hi = self.inv_inertia_range()
+        coeffs, s_mid, s_half = fit_in_inverse_inertia(lambda s: self._exact_blocks(s, dt_s), s_lo, s_hi)
         self._cache[key] = (coeffs, s_mid, s_half)
         return coeffs, s_mid, s_half
 
@@ -627,18 +661,34 @@ class NonlinearPlant:
         return self._params
 
     def kernel_args(self, dt_s: float) -> tuple:
-        """Arguments after ``(x, u, dt)`` of :func:`cadel.model._kernels.step_row`/``step_rows``.
+        """Arguments after ``(x, u, dt)`` of :func:`cadel.model._kernels.step_rows`.
 
-        ``(coeffs, s_mid, s_half, geo, mot, lay, load)`` for a step of ``dt_s``; the
+        ``(c0, var, cvar, s_mid, s_half, geo, mot, lay, load)`` for a step of ``dt_s``; the
         simulator's compiled loop calls the same kernel with them.
         """
-        coeffs, s_mid, s_half = self.discretise(dt_s)
+        c0, var, cvar, s_mid, s_half = self._split_blocks(dt_s)
         geo, mot, lay, load = self._kernel_params()
         mot = mot.copy()
         # Coulomb friction gets a linear zone narrow enough for the explicit step
         # (width 2 tau_c h / I), sign(omega) outside it.
         mot[9] = max(1e-6, 2.0 * self.model.coulomb_friction_nm * dt_s / self._i_nom)
-        return (np.ascontiguousarray(coeffs), s_mid, s_half, geo, mot, lay, load)
+        return (c0, var, cvar, s_mid, s_half, geo, mot, lay, load)
+
+    def _split_blocks(self, dt_s: float) -> tuple:
+        """The fit of :meth:`discretise` split for the kernel: ``(c0, var, cvar, s_mid, s_half)``.
+
+        Entries of the blocks that do not change over the inverse-inertia range (the
+        driver and electrical rows, the angle column: about half of them) are kept as
+        one constant ``c0`` (n_x, n_c); the others as indices ``var`` (n_var, 2) with
+        their monomial coefficients ``cvar`` (K, n_var), so a step evaluates only the
+        polynomials that matter.
+        """
+        key = (float(dt_s), "split")
+        if key not in self._cache:
+            coeffs, s_mid, s_half = self.discretise(dt_s)
+            self._cache[key] = (*split_blocks(coeffs), s_mid, s_half)
+        c0, var, cvar, s_mid, s_half = self._cache[key]
+        return c0, var, cvar, float(s_mid), float(s_half)
 
     def acceleration(self, x: ArrayLike, u_v: ArrayLike) -> FloatArray:
         """The full acceleration of every dof, shape (batch, n_dof) [rad/s^2]."""
@@ -697,7 +747,7 @@ class NonlinearPlant:
         # the electrical and driver rows are linear (any inertia); the omega rows are the
         # full acceleration of the kernel
         if self._rhs is None:
-            A, B, _ = self._matrices(0.0)
+            A, B, _ = self.linear_matrices(0.0)
             self._rhs = (A.T.copy(), B.T.copy())
         At, Bt = self._rhs
         dx = x @ At + u @ Bt

@@ -1,10 +1,14 @@
-"""The compiled sampled-data closed loop: plant kernel + controller kernel, row by row.
+"""The compiled sampled-data closed loop: plant kernel + controller kernel, lane by lane.
 
 No physics and no control law is written here: the plant step is
-:func:`cadel.model._kernels.step_row` and the controller step
-:func:`cadel.control._kernel.controller_step_row`.  This module only sequences them:
-measure (quantise, delay), control, hold, integrate, record.  Rows run independently
-(in parallel over the two cores), so every row equals its single run bit for bit.
+:func:`cadel.model._kernels.step_lanes` and the controller step
+:func:`cadel.control._kernel.controller_step_lanes`.  This module only sequences them:
+measure (quantise, delay), control, hold, integrate, record.
+
+The rows are cut into chunks (one per core) that run in parallel;
+within a chunk the time loop is outside and every operation is a loop over the chunk's
+rows (see :mod:`cadel.model._kernels`).  Rows never mix, and each goes through the
+same IEEE operations in the same order, so every row equals its single run bit for bit.
 """
 
 from __future__ import annotations
@@ -14,8 +18,8 @@ import math
 import numba
 import numpy as np
 
-from cadel.control._kernel import controller_step_row
-from cadel.model._kernels import armature, elbow_from_motor, row_forces, step_row
+from cadel.control._kernel import controller_output_lanes, controller_step_lanes
+from cadel.model._kernels import armature_lanes, elbow_from_motor, forces_lanes, step_lanes
 
 #: Columns of the recorded signals, per row and recorded sample.
 RECORD = (
@@ -33,125 +37,291 @@ RECORD = (
 )
 N_RECORD = len(RECORD)
 
+#: Most rows per chunk (the engine gives each core one chunk): a chunk's work arrays
+#: stay in the second-level cache.
+MAX_LANES = 1024
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _quantise(value: float, step: float, offset: float) -> float:
-    if step <= 0.0:
-        return value
-    return (math.floor((value + offset) / step + 0.5)) * step - offset
+#: Plant steps between re-evaluations of the exact linear blocks at the current inverse
+#: inertia (see :func:`cadel.model._kernels.step_lanes`): the inertia changes by a
+#: fraction of a per cent in that time and the difference is integrated to second
+#: order with the other nonlinear terms.
+REFRESH_EVERY = 32
+
+_NB = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _record(
-    x: np.ndarray, uvec: np.ndarray, u: float, v: float, th_meas: float, geo: np.ndarray,
-    mot: np.ndarray, lay: np.ndarray, ld: np.ndarray, lin: np.ndarray, oth: np.ndarray,
-    inv: np.ndarray, ds: np.ndarray, out: np.ndarray,
+@numba.njit(**{**_NB, "inline": "always"})
+def _quantise_lanes(
+    X: np.ndarray, row: int, step: float, offset: np.ndarray, lo: int, dst: np.ndarray
 ) -> None:
-    row_forces(x, uvec, geo, mot, lay, ld, lin, oth, inv, ds)
-    alpha = elbow_from_motor(x[0], geo)
-    acc = inv[0] * (lin[0] + oth[0])
-    n_mot = lay[1]
-    kt, fm, im, R = mot[0], mot[4], mot[5], geo[4]
-    ua0, cur0 = armature(x, uvec, 0, mot, lay)
-    tmin = math.inf
-    load0 = 0.0
+    """``dst = X[row]`` rounded to steps of ``step`` shifted by each row's offset (0 = off)."""
+    L = dst.shape[0]
+    if step <= 0.0:
+        for r in range(L):
+            dst[r] = X[row, r]
+    else:
+        for r in range(L):
+            dst[r] = math.floor((X[row, r] + offset[lo + r]) / step + 0.5) * step - offset[lo + r]
+
+
+@numba.njit(**{**_NB, "inline": "always"})
+def _record(
+    X: np.ndarray, U: np.ndarray, Uo: np.ndarray, Vo: np.ndarray, TM: np.ndarray,
+    alive: np.ndarray, geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, LD: np.ndarray,
+    F: np.ndarray, T: np.ndarray, A: np.ndarray, lo: int, ir: int, rec: np.ndarray,
+) -> None:
+    """Record the live rows of a chunk at one sample from the forces ``F`` of that state;
+    ``A`` (6, rows) is scratch."""
+    nd, n_mot = lay[0], lay[1]
+    kt, fm, im, iR = mot[0], mot[4], mot[5], 1.0 / geo[4]
+    L = X.shape[1]
+    for r in range(L):
+        A[0, r] = F[2 * nd, r] * (F[0, r] + F[nd, r])  # acceleration
+        A[1, r] = math.inf                              # lowest tension
     for i in range(n_mot):
-        _, cur = armature(x, uvec, i, mot, lay)
-        load = kt * cur - fm * x[1] - im * acc
-        if i == 0:
-            load0 = load
-        if load / R < tmin:
-            tmin = load / R
-    out[0] = x[0]
-    out[1] = x[1]
-    out[2] = th_meas
-    out[3] = u
-    out[4] = v
-    out[5] = ua0
-    out[6] = cur0
-    out[7] = acc
-    out[8] = alpha
-    out[9] = tmin
-    out[10] = load0
+        armature_lanes(X, U, i, mot, lay, T)
+        for r in range(L):
+            load = kt * T[1, r] - fm * X[1, r] - im * A[0, r]
+            A[1, r] = min(A[1, r], load * iR)
+            if i == 0:
+                A[2, r] = T[0, r]
+                A[3, r] = T[1, r]
+                A[4, r] = load
+    for r in range(L):
+        if alive[r]:
+            q = lo + r
+            rec[q, ir, 0] = X[0, r]
+            rec[q, ir, 1] = X[1, r]
+            rec[q, ir, 2] = TM[r]
+            rec[q, ir, 3] = Uo[r]
+            rec[q, ir, 4] = Vo[r]
+            rec[q, ir, 5] = A[2, r]
+            rec[q, ir, 6] = A[3, r]
+            rec[q, ir, 7] = A[0, r]
+            rec[q, ir, 8] = elbow_from_motor(X[0, r], geo)
+            rec[q, ir, 9] = A[1, r]
+            rec[q, ir, 10] = A[4, r]
 
 
-@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def run_loop(
+@numba.njit(**_NB)
+def run_chunk(
+    lo: int, hi: int,
     X0: np.ndarray, ref: np.ndarray, n_steps: int, dt: float, substeps: int,
-    coeffs: np.ndarray, s_mid: float, s_half: float, geo: np.ndarray, mot: np.ndarray,
-    lay: np.ndarray, load: np.ndarray,
+    c0: np.ndarray, var: np.ndarray, cvar: np.ndarray, s_mid: float, s_half: float,
+    geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, load: np.ndarray,
     Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, D: np.ndarray, Ld: np.ndarray, u_max: float,
     uses_velocity: bool, tick: float, vel_unit: float, enc_offset: np.ndarray,
     delay: int, record_every: int, rec: np.ndarray,
 ) -> None:
-    """Simulate every row for ``n_steps`` controller samples; fill ``rec``.
+    """Simulate rows ``lo:hi`` for ``n_steps`` controller samples; fill their ``rec``.
 
     Parameters
     ----------
+    lo, hi : the chunk's rows.
     X0 : (rows, n_x) initial plant states.
     ref : (n_steps, 5) reference ``[theta, dtheta, ddtheta, dddtheta, load_torque]`` at
         each sample (shared by every row).
+    c0, var, cvar, s_mid, s_half, geo, mot, lay, load :
+        the plant's kernel arguments (:meth:`NonlinearPlant.kernel_args`).
+    Ad, Bd, C, D, Ld, u_max : the controller's (:meth:`LinearController.kernel_args`).
     tick, vel_unit : quantisation steps of angle and speed (0 = off).
     enc_offset : (rows,) sub-tick offset of each row's encoder zero [rad].
     delay : measurement delay in samples.
-    rec : (rows, n_rec, N_RECORD) output, one record every ``record_every`` samples.
+    rec : (rows, n_rec, N_RECORD) output, one record every ``record_every`` samples,
+        pre-filled with NaN: a row whose state diverges keeps NaN from there on.
     """
     rows, nx = X0.shape
     nm = lay[1]
-    n_dof = lay[0]
+    nd = lay[0]
     nc = Ad.shape[0]
+    nu = nm
     h = dt / substeps
     n_rec = rec.shape[1]
     n_load = load.shape[0]
-    for r in numba.prange(rows):
-        ld = load[r % n_load]
-        x = X0[r].copy()
-        xn = np.empty(nx)
-        xc = np.zeros(nc)
-        xcn = np.empty(nc)
-        w = np.zeros(7)
-        uvec = np.zeros(nm)
-        wk = np.empty(8 * n_dof + 3 * nx + nm + n_dof)
-        Mk = np.empty((coeffs.shape[1], coeffs.shape[2]))
-        lin = np.empty(n_dof)
-        oth = np.empty(n_dof)
-        inv = np.empty(n_dof)
-        ds = np.empty(n_dof)
-        # measurement delay line (angle, speed)
-        buf_th = np.full(delay + 1, _quantise(x[0], tick, enc_offset[r]))
-        buf_om = np.full(delay + 1, _quantise(x[1], vel_unit, 0.0))
-        head = 0
-        ir = 0
-        for k in range(n_steps):
-            th_now = _quantise(x[0], tick, enc_offset[r])
-            om_now = _quantise(x[1], vel_unit, 0.0)
-            buf_th[head] = th_now
-            buf_om[head] = om_now
+    zero = np.zeros(rows)
+    L = hi - lo
+    X = np.empty((nx, L))
+    XN = np.empty((nx, L))
+    LD = np.empty((4, L))
+    for r in range(L):
+        for i in range(nx):
+            X[i, r] = X0[lo + r, i]
+        for q in range(4):
+            LD[q, r] = load[(lo + r) % n_load, q]
+    XC = np.zeros((nc, L))
+    XCN = np.empty((nc, L))
+    W = np.zeros((7, L))
+    Uo = np.empty(L)
+    Vo = np.empty(L)
+    U = np.empty((nu, L))
+    # work arrays of step_lanes (see cadel.model._kernels.step_scratch)
+    F = np.empty((4 * nd + 2, L))
+    T = np.empty((2, L))
+    SM = np.empty((nd, L))
+    M = np.empty((max(var.shape[0], 1), L))
+    P = np.empty((nx, L))
+    N0 = np.empty((nd, L))
+    DN = np.empty((nd, L))
+    HA = np.empty((nd, L))
+    HB = np.empty((nd, L))
+    A = np.empty((6, L))
+    TH = np.empty(L)
+    OM = np.empty(L)
+    TM = np.empty(L)
+    alive = np.ones(L, dtype=np.bool_)
+    # measurement delay line (angle, speed), filled with the first measurement
+    buf_th = np.empty((delay + 1, L))
+    buf_om = np.empty((delay + 1, L))
+    _quantise_lanes(X, 0, tick, enc_offset, lo, TH)
+    _quantise_lanes(X, 1, vel_unit, zero, lo, OM)
+    for q in range(delay + 1):
+        for r in range(L):
+            buf_th[q, r] = TH[r]
+            buf_om[q, r] = OM[r]
+    head = 0
+    ir = 0
+    for k in range(n_steps):
+        _quantise_lanes(X, 0, tick, enc_offset, lo, TH)
+        _quantise_lanes(X, 1, vel_unit, zero, lo, OM)
+        if delay > 0:
             old = head + 1
             if old > delay:
                 old = 0
-            th_m = buf_th[old] if delay > 0 else th_now
-            om_m = buf_om[old] if delay > 0 else om_now
+            for r in range(L):
+                buf_th[head, r] = TH[r]
+                buf_om[head, r] = OM[r]
+                TM[r] = buf_th[old, r]
+                OM[r] = buf_om[old, r]
             head = old
-            w[0] = th_m
-            w[1] = om_m if uses_velocity else 0.0
-            w[2] = ref[k, 0]
-            w[3] = ref[k, 1]
-            w[4] = ref[k, 2]
-            w[5] = ref[k, 3]
-            w[6] = ref[k, 4]
-            u, v = controller_step_row(xc, w, Ad, Bd, C, D, Ld, u_max, xcn)
-            for i in range(nc):
-                xc[i] = xcn[i]
-            for i in range(nm):
-                uvec[i] = u
-            if k % record_every == 0 and ir < n_rec:
-                _record(x, uvec, u, v, th_m, geo, mot, lay, ld, lin, oth, inv, ds, rec[r, ir])
+        else:
+            for r in range(L):
+                TM[r] = TH[r]
+        for r in range(L):
+            W[0, r] = TM[r]
+            W[1, r] = OM[r] if uses_velocity else 0.0
+        for j in range(5):
+            rj = ref[k, j]
+            for r in range(L):
+                W[2 + j, r] = rj
+        controller_step_lanes(XC, W, Ad, Bd, C, D, Ld, u_max, XCN, Uo, Vo)
+        for i in range(nc):
+            for r in range(L):
+                XC[i, r] = XCN[i, r]
+        for i in range(nu):
+            for r in range(L):
+                U[i, r] = Uo[r]
+        for sub in range(substeps):
+            first = k == 0 and sub == 0
+            refresh = (k * substeps + sub) % REFRESH_EVERY == 0
+            step_lanes(X, U, h, c0, var, cvar, s_mid, s_half, geo, mot, lay, LD, refresh, not first,
+                       XN, F, T, SM, M, P, N0, DN, HA, HB)
+            if sub == 0 and k % record_every == 0 and ir < n_rec:
+                if first:
+                    # the first step evaluated the forces again at its predicted end
+                    forces_lanes(X, U, geo, mot, lay, LD, F, T)
+                # F holds the forces of the state X at the start of the step
+                _record(X, U, Uo, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec)
                 ir += 1
-            for _ in range(substeps):
-                step_row(x, uvec, h, coeffs, s_mid, s_half, geo, mot, lay, ld, xn, wk, Mk)
-                for i in range(nx):
-                    x[i] = xn[i]
-            if not math.isfinite(x[0]) or abs(x[0]) > 1e6:
-                # an unstable loop diverged: leave the rest of the record as NaN
-                break
+            for i in range(nx):
+                for r in range(L):
+                    X[i, r] = XN[i, r]
+        # an unstable loop diverges: its row keeps NaN in the record from here on
+        n_alive = 0
+        for r in range(L):
+            alive[r] = alive[r] and abs(X[0, r]) <= 1e6
+            n_alive += alive[r]
+        if n_alive == 0:
+            break
+
+
+@numba.njit(**_NB)
+def run_continuous_chunk(
+    lo: int, hi: int,
+    Z0: np.ndarray, RV: np.ndarray, RC: np.ndarray, n_steps: int, h: float, nx: int,
+    c0: np.ndarray, var: np.ndarray, cvar: np.ndarray, s_mid: float, s_half: float,
+    geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, load: np.ndarray,
+    C: np.ndarray, D: np.ndarray, u_max: float, uses_velocity: bool,
+    record_every: int, rec: np.ndarray,
+) -> None:
+    """The continuous-controller option: plant and controller states stepped together.
+
+    ``Z0`` (rows, n_x + n_c) holds the plant then the controller states.  The closed
+    loop's linear part (plant, controller, their connection and the reference entering
+    as a cubic polynomial over each step, Taylor coefficients ``RC`` (n_steps, 20)) is
+    integrated exactly by the blocks ``c0, var, cvar`` of
+    :func:`cadel.sim.continuous.continuous_kernel_args`; the plant's nonlinear terms
+    and the saturation (``u - v``, held over a step) by the plant kernel's ETD2, the
+    same :func:`~cadel.model._kernels.step_lanes`.  ``RV`` (n_steps, 5): the reference at
+    each step, for the controller output recorded.
+    """
+    rows, nz = Z0.shape
+    nm = lay[1]
+    nd = lay[0]
+    nrc = RC.shape[1]
+    nu = nrc + 1
+    n_rec = rec.shape[1]
+    n_load = load.shape[0]
+    L = hi - lo
+    Z = np.empty((nz, L))
+    ZN = np.empty((nz, L))
+    LD = np.empty((4, L))
+    for r in range(L):
+        for i in range(nz):
+            Z[i, r] = Z0[lo + r, i]
+        for q in range(4):
+            LD[q, r] = load[(lo + r) % n_load, q]
+    ZC = Z[nx:]
+    W = np.zeros((7, L))
+    Uo = np.empty(L)
+    Vo = np.empty(L)
+    U = np.empty((nu, L))
+    UM = np.empty((nm, L))
+    F = np.empty((4 * nd + 2, L))
+    T = np.empty((2, L))
+    SM = np.empty((nd, L))
+    M = np.empty((max(var.shape[0], 1), L))
+    P = np.empty((nz, L))
+    N0 = np.empty((nd, L))
+    DN = np.empty((nd, L))
+    HA = np.empty((nd, L))
+    HB = np.empty((nd, L))
+    A = np.empty((6, L))
+    TM = np.empty(L)
+    alive = np.ones(L, dtype=np.bool_)
+    ir = 0
+    for k in range(n_steps):
+        for r in range(L):
+            W[0, r] = Z[0, r]
+            W[1, r] = Z[nd, r] if uses_velocity else 0.0
+            TM[r] = Z[0, r]
+        for j in range(5):
+            rj = RV[k, j]
+            for r in range(L):
+                W[2 + j, r] = rj
+        controller_output_lanes(ZC, W, C, D, u_max, Uo, Vo)
+        for j in range(nrc):
+            rj = RC[k, j]
+            for r in range(L):
+                U[j, r] = rj
+        for r in range(L):
+            U[nrc, r] = Uo[r] - Vo[r]
+        for i in range(nm):
+            for r in range(L):
+                UM[i, r] = Uo[r]
+        first = k == 0
+        step_lanes(Z, U, h, c0, var, cvar, s_mid, s_half, geo, mot, lay, LD,
+                   k % REFRESH_EVERY == 0, not first, ZN, F, T, SM, M, P, N0, DN, HA, HB)
+        if k % record_every == 0 and ir < n_rec:
+            if first:
+                forces_lanes(Z, UM, geo, mot, lay, LD, F, T)
+            _record(Z, UM, Uo, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec)
+            ir += 1
+        for i in range(nz):
+            for r in range(L):
+                Z[i, r] = ZN[i, r]
+        n_alive = 0
+        for r in range(L):
+            alive[r] = alive[r] and abs(Z[0, r]) <= 1e6
+            n_alive += alive[r]
+        if n_alive == 0:
+            break

@@ -13,6 +13,8 @@ its single run.
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -21,7 +23,7 @@ from numpy.typing import NDArray
 
 from cadel.errors import ConfigError
 from cadel.model.plant import DeviceModel, NonlinearPlant
-from cadel.sim._loop import N_RECORD, RECORD, run_loop
+from cadel.sim._loop import MAX_LANES, N_RECORD, RECORD, run_chunk, run_continuous_chunk
 from cadel.trajectory.plan import MotorReference, Trajectory
 from cadel.units import RAD_PER_TICK, RAD_S_PER_VELOCITY_UNIT
 
@@ -57,10 +59,10 @@ class SimOptions:
     extra_time_s : float
         Time simulated after the trajectory ends [s].
     continuous_controller : bool
-        Approximate a continuous-time controller (for comparisons with continuous
-        designs): the controller's continuous matrices are discretised at the plant
-        step ``dt / plant_substeps`` and updated at every plant step, with the
-        reference sampled there; records stay on the ``dt`` grid.
+        Run the controller in continuous time (for comparisons with continuous designs
+        and ODE solvers; :mod:`cadel.sim.continuous`): its states are integrated with
+        the plant's, the closed loop's linear part exactly, in steps of
+        ``dt / plant_substeps``; records stay on the ``dt * record_every`` grid.
     """
 
     plant_substeps: int = 1
@@ -193,12 +195,10 @@ def simulate(
     ref_model = plant.model if reference_model is None else reference_model
     if plant.n_states == 0 or not plant.coupled:
         raise ConfigError("simulate needs a coupled device plant (the motors on the forearm)")
+    if opts.continuous_controller:
+        return _simulate_continuous(controller, plant, trajectory, ref_model, opts, rows)
     dt = controller.dt_s
     substeps, record_every = opts.plant_substeps, opts.record_every
-    if opts.continuous_controller and substeps > 1:
-        controller = controller.with_period(dt / substeps)
-        record_every *= substeps
-        dt, substeps = dt / substeps, 1
     duration = trajectory.duration_s + opts.extra_time_s
     n_steps = int(round(duration / dt)) + 1
     t_all = np.arange(n_steps) * dt
@@ -217,16 +217,17 @@ def simulate(
     n_rec = (n_steps - 1) // record_every + 1
     rec = np.full((rows, n_rec, N_RECORD), np.nan)
     h = dt / substeps
-    coeffs, s_mid, s_half, geo, mot, lay, load = plant.kernel_args(h)
+    c0, var, cvar, s_mid, s_half, geo, mot, lay, load = plant.kernel_args(h)
     Ad, Bd, C, D, Ld, umax = controller.kernel_args()
-    run_loop(
+    args = (
         np.ascontiguousarray(x0), ref, n_steps, dt, substeps,
-        coeffs, s_mid, s_half, geo, mot, lay, load,
+        c0, var, cvar, s_mid, s_half, geo, mot, lay, load,
         np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), np.ascontiguousarray(C),
         np.ascontiguousarray(D), np.ascontiguousarray(Ld), float(umax),
         bool(controller.uses_velocity), tick, vel_unit, enc_offset, delay,
         record_every, rec,
     )
+    _run_chunks(run_chunk, rows, args)
     idx = np.arange(n_rec) * record_every
     t = t_all[idx]
     signals = {name: rec[:, :, j] for j, name in enumerate(RECORD)}
@@ -243,6 +244,76 @@ def simulate(
         options=opts,
         trajectory=trajectory,
     )
+
+
+def _simulate_continuous(
+    controller: LinearController, plant: NonlinearPlant, trajectory: Trajectory,
+    ref_model: DeviceModel, opts: SimOptions, rows: int,
+) -> SimResult:
+    """The continuous-controller option (see :mod:`cadel.sim.continuous`)."""
+    from cadel.sim.continuous import continuous_kernel_args, reference_taylor
+
+    if opts.encoder_quantisation or opts.velocity_quantisation or opts.measurement_delay_s > 0:
+        raise ConfigError(
+            "the continuous-controller option measures without sampling: encoder and velocity "
+            "quantisation and the measurement delay need the sampled loop"
+        )
+    dt = controller.dt_s
+    h = dt / opts.plant_substeps
+    record_every = opts.record_every * opts.plant_substeps
+    duration = trajectory.duration_s + opts.extra_time_s
+    n_steps = int(round(duration / h)) + 1
+    # the reference at t_k - h .. t_k + 2h of every step (at rest before the start)
+    t_ext = np.maximum(np.arange(-1, n_steps + 2) * h, 0.0)
+    mref = trajectory.motor_reference(ref_model, t_ext)
+    samples = np.stack([mref.theta, mref.dtheta, mref.ddtheta, mref.dddtheta, mref.load_torque], axis=1)
+    RC = reference_taylor(samples, h)
+    RV = np.ascontiguousarray(samples[1:-2])
+    x0 = plant.initial_state(rows, elbow_angle_rad=trajectory.start_angle_rad, hold=opts.start == "hold")
+    z0 = np.ascontiguousarray(np.concatenate([x0, np.zeros((rows, controller.n_states))], axis=1))
+    n_rec = (n_steps - 1) // record_every + 1
+    rec = np.full((rows, n_rec, N_RECORD), np.nan)
+    c0, var, cvar, s_mid, s_half = continuous_kernel_args(plant, controller, h)
+    _, _, _, _, _, geo, mot, lay, load = plant.kernel_args(h)
+    args = (
+        z0, RV, RC, n_steps, h, plant.n_states, c0, var, cvar, s_mid, s_half, geo, mot, lay, load,
+        np.ascontiguousarray(controller.C), np.ascontiguousarray(controller.D),
+        float(controller.u_max_v), bool(controller.uses_velocity), record_every, rec,
+    )
+    _run_chunks(run_continuous_chunk, rows, args)
+    idx = np.arange(n_rec) * record_every
+    signals = {name: rec[:, :, j] for j, name in enumerate(RECORD)}
+    return SimResult(
+        name=controller.name,
+        t_s=np.arange(n_steps)[idx] * h,
+        signals=signals,
+        reference=_take(mref, idx + 1),
+        model=plant.model,
+        dt_s=float(h * record_every / opts.record_every),
+        u_max_v=float(controller.u_max_v),
+        diverged=~np.all(np.isfinite(rec[:, :, 0]), axis=1),
+        options=opts,
+        trajectory=trajectory,
+    )
+
+
+def _run_chunks(kernel: Any, rows: int, args: tuple) -> None:
+    """Run the compiled loop on chunks of rows, in parallel over the cores.
+
+    One chunk per core (at most :data:`MAX_LANES` rows each): the longer a chunk's loops
+    over rows, the less their overhead counts.  The kernel releases the GIL, so plain
+    threads run the chunks concurrently; each chunk writes only its own rows of the
+    record, and a row's result does not depend on its chunk.
+    """
+    workers = max(1, min(rows, os.cpu_count() or 1))
+    size = min(MAX_LANES, -(-rows // workers))
+    chunks = [(lo, min(rows, lo + size)) for lo in range(0, rows, size)]
+    if len(chunks) == 1:
+        kernel(0, rows, *args)
+        return
+    with ThreadPoolExecutor(max_workers=min(workers, len(chunks))) as pool:
+        for f in [pool.submit(kernel, lo, hi, *args) for lo, hi in chunks]:
+            f.result()
 
 
 def _take(ref: MotorReference, idx: NDArray[np.int64]) -> MotorReference:
