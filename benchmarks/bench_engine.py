@@ -26,13 +26,16 @@ Run:  python benchmarks/bench_engine.py [--duration 50] [--reference-duration 5]
    with saturation and anti-windup) simulated by
      * baseline: python-control's nonlinear ``input_output_response`` (its default
        solver, RK45 with scipy's default tolerances), and
-     * cadel:    the engine's continuous-controller option (plant and controller stepped
-       together at 0.1 ms, exact linear part),
+     * cadel:    the engine's continuous-controller option (plant and controller states
+       stepped together, the closed loop's linear part exact, the reference a cubic
+       over each step; :mod:`cadel.sim.continuous`) at each of ``--continuous-steps``,
+       best of three runs each,
    both against a tight ``solve_ivp`` Radau (rtol 1e-10) reference of that loop over
    its first ``--reference-duration`` seconds (the start transient, where the errors
-   are largest; Radau at that tolerance needs minutes per 10 s of this loop).
-   Printed: wall time of each for the first ``--duration`` seconds, the ratio, and the
-   peak motor-angle error of each against the reference.
+   are largest; Radau at that tolerance needs minutes per 10 s of this loop), each on
+   the recorded grid of the step.
+   Printed: wall time of each for the whole cycle, the peak motor-angle errors, and
+   the ratio at the largest step whose accuracy equals or beats python-control's.
 3. ``batch``: the sampled-data loop: wall time of one cycle, and a batch of N
    forearm-mass variants (+-30 %) in one call, against the named baseline "N single
    runs in sequence"; cycle-simulations per second.
@@ -72,6 +75,10 @@ def main() -> None:
                          "(default: the whole cycle, 50 000 samples, a few minutes); when shorter, the "
                          "printed ratio is scaled by simulated time")
     ap.add_argument("--variants", type=int, default=1000, help="batch size of the throughput test")
+    ap.add_argument("--continuous-steps", type=lambda v: [float(x) for x in v.split(",")],
+                    default=[1.0, 2.0, 5.0, 10.0],
+                    help="continuous section: steps of cadel's continuous option [ms], multiples of the "
+                         "1 ms controller period (default 1,2,5,10)")
     ap.add_argument("--controller", default="pid-spec+ff", help="controller design (default pid-spec+ff)")
     ap.add_argument("--sections", default=",".join(SECTIONS),
                     help=f"comma-separated sections to run, of {', '.join(SECTIONS)} (default all)")
@@ -170,11 +177,10 @@ def sampled_section(args: argparse.Namespace, model: DeviceModel, traj, d, plant
 
     # --- cadel engine, the normal sampled-data mode -----------------------------------------
     simulate(ctrl, plant, traj)  # compile / warm
-    t0 = time.perf_counter()
+    t_en = min(_timed(lambda: simulate(ctrl, plant, traj)) for _ in range(3))
     res = simulate(ctrl, plant, traj)
-    t_en = time.perf_counter() - t0
     err_en = float(np.max(np.abs(res.signals["theta"][0][: n_ref + 1] - theta_ref)))
-    print(f"cadel      engine, simulate(ctrl, NonlinearPlant(model), traj) ({traj.duration_s:g} s): "
+    print(f"cadel      engine, simulate(ctrl, NonlinearPlant(model), traj) ({traj.duration_s:g} s, best of 3): "
           f"{t_en:8.3f} s, peak error {err_en:.3e} rad")
     if T_bl < traj.duration_s:
         scaled = t_ct / T_bl * traj.duration_s / t_en
@@ -236,44 +242,67 @@ def continuous_section(args: argparse.Namespace, model: DeviceModel, traj, d, pl
           f"peak error {err_ct:.3e} rad")
 
     # --- cadel engine, continuous controller ------------------------------------------------
-    opts = SimOptions(plant_substeps=10, continuous_controller=True)
-    short = traj if T >= traj.duration_s else None
-    simulate(ctrl, plant, traj, options=opts)  # compile / warm
-    t0 = time.perf_counter()
-    res = simulate(ctrl, plant, traj, options=opts)
-    t_en = time.perf_counter() - t0
-    err_en = float(np.max(np.abs(res.signals["theta"][0][:n_ref] - theta_ref)))
-    print(f"cadel      engine, continuous controller (0.1 ms steps):         {t_en:8.3f} s, "
-          f"peak error {err_en:.3e} rad")
-    print(f"ratio      python-control / cadel wall time = {t_ct / t_en:8.1f}x "
-          f"(for {traj.duration_s:g} s simulated by cadel vs {T:g} s by python-control"
-          f"{'' if short else '; scaled to equal time: ' + format(t_ct / t_en * traj.duration_s / T, '.1f') + 'x'})")
+    # the closed loop's linear part is exact, so the step is set by the accuracy wanted:
+    # every step is timed and checked against the reference on its own grid
+    print(f"cadel      engine, continuous-controller option (exact linear closed loop), "
+          f"the whole {traj.duration_s:g} s cycle:")
+    best = None
+    for step_ms in args.continuous_steps:
+        h = step_ms * 1e-3
+        every = int(round(h / dt))
+        opts = SimOptions(continuous_controller=True, continuous_step_s=h)
+        simulate(ctrl, plant, traj, options=opts)  # compile / warm / fit the blocks once
+        t_en = min(_timed(lambda: simulate(ctrl, plant, traj, options=opts)) for _ in range(3))
+        res = simulate(ctrl, plant, traj, options=opts)
+        n = len(theta_ref[::every])
+        err_en = float(np.max(np.abs(res.signals["theta"][0][:n] - theta_ref[::every])))
+        err_ct_h = float(np.max(np.abs(resp.states[0][:n_ref][::every] - theta_ref[::every])))
+        ratio = t_ct / t_en * (traj.duration_s / T)
+        ok = err_en <= err_ct_h
+        print(f"           step {step_ms:5.2f} ms: {t_en:8.4f} s, peak error {err_en:.3e} rad "
+              f"(python-control on the same grid {err_ct_h:.3e}: {'equal or better' if ok else 'WORSE'}); "
+              f"ratio {ratio:8.1f}x")
+        if ok and (best is None or ratio > best[1]):
+            best = (step_ms, ratio, err_en, err_ct_h)
+    scaled = "" if T >= traj.duration_s else f" (scaled to equal simulated time: python-control ran {T:g} s)"
+    if best is None:
+        print("ratio      no step of cadel's continuous option matched python-control's accuracy")
+    else:
+        print(f"ratio      python-control / cadel wall time = {best[1]:8.1f}x at the largest step with equal or "
+              f"better accuracy ({best[0]:g} ms: {best[2]:.2e} vs {best[3]:.2e} rad){scaled}")
     sampled = simulate(ctrl, plant, traj)
     err_sd = float(np.max(np.abs(sampled.signals["theta"][0][:n_ref] - theta_ref)))
     print(f"(cadel's 1 kHz sampled-data loop, a different loop, differs from the continuous one by {err_sd:.2e} rad)")
-    print(f"accuracy   cadel {err_en:.2e} rad vs python-control {err_ct:.2e} rad: "
-          f"{'equal or better' if err_en <= err_ct else 'WORSE'}")
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def batch_section(args: argparse.Namespace, model: DeviceModel, traj, d, plant: NonlinearPlant) -> None:
     """The sampled-data loop's batch throughput against N single runs."""
     ctrl = d.controller
     simulate(ctrl, plant, traj)
-    t0 = time.perf_counter()
-    simulate(ctrl, plant, traj)
-    t_one = time.perf_counter() - t0
-    print(f"sampled-data loop (1 kHz digital controller), one {traj.duration_s:g} s cycle: {t_one:.3f} s")
+    t_one = min(_timed(lambda: simulate(ctrl, plant, traj)) for _ in range(3))
+    print(f"sampled-data loop (1 kHz digital controller), one {traj.duration_s:g} s cycle: {t_one:.3f} s (best of 3)")
     N = args.variants
     rng = np.random.default_rng(0)
     masses = model.load.mass_kg * rng.uniform(0.7, 1.3, N)
     loads = [model.with_load(mass_kg=float(m)).load for m in masses]
-    bplant = NonlinearPlant(model, loads=loads)
     simulate(ctrl, NonlinearPlant(model, loads=loads[:2]), traj, options=SimOptions(record_every=100))
-    t0 = time.perf_counter()
-    bres = simulate(ctrl, bplant, traj, options=SimOptions(record_every=100))
-    t_batch = time.perf_counter() - t0
-    print(f"batch      {N} mass variants in one call: {t_batch:.3f} s = {N / t_batch:.0f} cycle-simulations/s "
-          f"({int(bres.diverged.sum())} diverged)")
+    # a fresh plant each time: its one-time discretisation is part of the work
+    times = []
+    for _ in range(3):
+        bplant = NonlinearPlant(model, loads=loads)
+        t0 = time.perf_counter()
+        bres = simulate(ctrl, bplant, traj, options=SimOptions(record_every=100))
+        times.append(time.perf_counter() - t0)
+    t_batch = min(times)
+    print(f"batch      {N} mass variants in one call (a record every 0.1 s): {t_batch:.3f} s = "
+          f"{N / t_batch:.0f} cycle-simulations/s, best of 3 (all three: "
+          f"{', '.join(f'{N / t:.0f}' for t in times)}/s; {int(bres.diverged.sum())} diverged)")
     print(f"baseline   {N} single runs in sequence (estimated from one): {N * t_one:.1f} s; "
           f"ratio {N * t_one / t_batch:.1f}x")
 

@@ -3,6 +3,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cadel.control.base import Measurement, Reference
+from cadel.errors import ConfigError
 from cadel.model import NonlinearPlant
 from cadel.sim.engine import SimOptions, simulate
 from cadel.sim.metrics import run_metrics
@@ -135,7 +136,9 @@ def test_anti_windup_and_metrics_in_both_frames(setup, model):
     assert m["cable_length_min_mm"] == pytest.approx(1000 * model.geometry.cable_length(np.radians(60)), rel=1e-3)
 
 
-def test_continuous_controller_option_converges_to_the_continuous_loop(model, setup):
+def test_continuous_controller_option_agrees_with_a_tight_radau_reference(model, setup):
+    # the continuous closed loop (plant + continuous pid-spec+ff) by Radau rtol 1e-10,
+    # over the start transient, against the option at 1 ms and at 5 ms steps
     from cadel.sim.reference import continuous_closed_loop as closed_loop_rhs
 
     traj, designs = setup
@@ -151,10 +154,23 @@ def test_continuous_controller_option_converges_to_the_continuous_loop(model, se
     z0 = np.concatenate([x0, np.zeros(ctrl.n_states)])
     t = np.arange(int(T / 1e-3) + 1) * 1e-3
     sol = solve_ivp(closed_loop_rhs(plant, ctrl, ref_fn), (0, T), z0, method="Radau", rtol=1e-10, atol=1e-12, t_eval=t)
-    errs = []
-    for sub in (2, 8):
-        r = simulate(ctrl, plant, traj, options=SimOptions(plant_substeps=sub, continuous_controller=True))
-        errs.append(np.max(np.abs(r.signals["theta"][0][: len(t)] - sol.y[0])))
+    fine = simulate(ctrl, plant, traj, options=SimOptions(continuous_controller=True))
+    err_fine = np.max(np.abs(fine.signals["theta"][0][: len(t)] - sol.y[0]))
+    coarse = simulate(ctrl, plant, traj, options=SimOptions(continuous_controller=True, continuous_step_s=5e-3))
+    np.testing.assert_allclose(coarse.t_s[:3], [0.0, 5e-3, 1e-2])
+    err_coarse = np.max(np.abs(coarse.signals["theta"][0][: len(t[::5])] - sol.y[0][::5]))
     sampled = simulate(ctrl, plant, traj)
     err_sampled = np.max(np.abs(sampled.signals["theta"][0][: len(t)] - sol.y[0]))
-    assert errs[1] < errs[0] / 2.5 and errs[1] < err_sampled / 4
+    # the motion is ~0.1 rad over this span; the 1 kHz sampled loop is another loop
+    assert err_fine < 1e-8
+    assert err_coarse < 1e-7
+    assert err_sampled > 10 * err_fine
+
+
+def test_continuous_option_refuses_sampling_imperfections(model, setup):
+    traj, designs = setup
+    with pytest.raises(ConfigError, match="continuous-controller option"):
+        simulate(designs["pid-spec"].controller, NonlinearPlant(model), traj,
+                 options=SimOptions(continuous_controller=True, encoder_quantisation=True))
+    with pytest.raises(ConfigError, match="continuous_step_s"):
+        SimOptions(continuous_controller=True, continuous_step_s=-1.0)

@@ -4,14 +4,17 @@
 :func:`controller_step_lanes`, so the controller that is simulated is the controller
 that runs on the motors.  Like the plant kernels (:mod:`cadel.model._kernels`) it works
 on *lanes*: ``X[i, r]`` is state ``i`` of row ``r``, every operation a loop over the
-rows, each row through the same IEEE operations whatever the batch (a batch of N
-equals N single runs bit for bit).
+rows (or, for one or two rows, one loop over the rows with the products inside), each
+row through the same IEEE operations in the same order whatever the batch (a batch
+of N equals N single runs bit for bit).
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+
+from cadel.model._kernels import FUSED_MAX_ROWS
 
 _NB = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -29,6 +32,20 @@ def controller_output_lanes(
     nc = X.shape[0]
     nw = W.shape[0]
     L = W.shape[1]
+    if L <= FUSED_MAX_ROWS:
+        for r in range(L):
+            v = 0.0
+            for j in range(nc):
+                c = C[0, j]
+                if c != 0.0:
+                    v += c * X[j, r]
+            for j in range(nw):
+                c = D[0, j]
+                if c != 0.0:
+                    v += c * W[j, r]
+            Vo[r] = v
+            Uo[r] = min(max(v, -u_max), u_max)
+        return
     for r in range(L):
         Vo[r] = 0.0
     for j in range(nc):
@@ -60,6 +77,24 @@ def controller_step_lanes(
     nw = W.shape[0]
     L = W.shape[1]
     controller_output_lanes(X, W, C, D, u_max, Uo, Vo)
+    if L <= FUSED_MAX_ROWS:
+        for r in range(L):
+            du = Uo[r] - Vo[r]
+            for i in range(nc):
+                acc = 0.0
+                for j in range(nc):
+                    c = Ad[i, j]
+                    if c != 0.0:
+                        acc += c * X[j, r]
+                for j in range(nw):
+                    c = Bd[i, j]
+                    if c != 0.0:
+                        acc += c * W[j, r]
+                c = Ld[i, 0]
+                if c != 0.0:
+                    acc += c * du
+                XN[i, r] = acc
+        return
     for i in range(nc):
         for r in range(L):
             XN[i, r] = 0.0

@@ -91,7 +91,9 @@ def armature_lanes(
     X: np.ndarray, U: np.ndarray, i: int, mot: np.ndarray, lay: np.ndarray, T: np.ndarray
 ) -> None:
     """Armature voltage ``T[0]`` and current ``T[1]`` of motor ``i`` of every row
-    (eqs 2.12, 2.15 with errata 3)."""
+    (eqs 2.12, 2.15 with errata 3): the driver state or ``k_drv u``; the current state or
+    ``(u_a - k_e omega) / R_a``.  The layout's branches are outside the loops over rows
+    (so that those vectorise)."""
     n_dof, n_mot, has_drv, has_cur, coupled = lay[0], lay[1], lay[2], lay[3], lay[4]
     L = X.shape[1]
     off_u = 2 * n_dof
@@ -123,20 +125,28 @@ def forces_lanes(
     kt, fm, im = mot[0], mot[4], mot[5]
     tc, izone = mot[8], 1.0 / mot[9]
     L = X.shape[1]
-    for d in range(nd):
-        for r in range(L):
-            F[d, r] = 0.0
-            F[nd + d, r] = 0.0
     for i in range(n_mot):
         d = 0 if coupled else i
         iw = nd + d
+        first = i == 0 or not coupled
         armature_lanes(X, U, i, mot, lay, T)
-        for r in range(L):
-            F[d, r] += kt * T[1, r] - fm * X[iw, r]
-        if tc > 0.0:
+        # motor torque k_t i_a - F_m omega, and Coulomb friction with its narrow
+        # linear zone (the first motor of a dof assigns, the others add)
+        if first:
             for r in range(L):
-                q = min(max(X[iw, r] * izone, -1.0), 1.0)
-                F[nd + d, r] -= tc * q
+                F[d, r] = kt * T[1, r] - fm * X[iw, r]
+            if tc > 0.0:
+                for r in range(L):
+                    F[nd + d, r] = -tc * min(max(X[iw, r] * izone, -1.0), 1.0)
+            else:
+                for r in range(L):
+                    F[nd + d, r] = 0.0
+        else:
+            for r in range(L):
+                F[d, r] += kt * T[1, r] - fm * X[iw, r]
+            if tc > 0.0:
+                for r in range(L):
+                    F[nd + d, r] -= tc * min(max(X[iw, r] * izone, -1.0), 1.0)
     if not coupled:
         for d in range(nd):
             for r in range(L):
@@ -164,6 +174,73 @@ def forces_lanes(
         F[4 * nd + 1, r] = iJ
 
 
+#: Up to this many rows the small matrix products run row by row with the matrix loops
+#: inside (a single run: the values stay in registers); above, as loops over the rows
+#: (which vectorise).  Both do the same operations in the same order for every row.
+FUSED_MAX_ROWS = 2
+
+
+@numba.njit(**_INL)
+def _predict_fused(
+    X: np.ndarray, U: np.ndarray, N0: np.ndarray, c0: np.ndarray, var: np.ndarray,
+    M: np.ndarray, P: np.ndarray,
+) -> None:
+    """``P = B[:, :nv] [X; U; N0]`` row by row (``B`` = ``c0`` + fitted ``M``)."""
+    nx, nu, nd = X.shape[0], U.shape[0], N0.shape[0]
+    n_var = var.shape[0]
+    for r in range(X.shape[1]):
+        p = 0
+        for i in range(nx):
+            acc = 0.0
+            for j in range(nx):
+                c = c0[i, j]
+                if c != 0.0:
+                    acc += c * X[j, r]
+            for j in range(nu):
+                c = c0[i, nx + j]
+                if c != 0.0:
+                    acc += c * U[j, r]
+            for d in range(nd):
+                c = c0[i, nx + nu + d]
+                if c != 0.0:
+                    acc += c * N0[d, r]
+            # var is sorted by row then column
+            while p < n_var and var[p, 0] == i:
+                j = var[p, 1]
+                if j < nx:
+                    acc += M[p, r] * X[j, r]
+                elif j < nx + nu:
+                    acc += M[p, r] * U[j - nx, r]
+                elif j < nx + nu + nd:
+                    acc += M[p, r] * N0[j - nx - nu, r]
+                p += 1
+            P[i, r] = acc
+
+
+@numba.njit(**_INL)
+def _correct_fused(
+    P: np.ndarray, DN: np.ndarray, c0: np.ndarray, var: np.ndarray, M: np.ndarray, nv: int,
+    OUT: np.ndarray,
+) -> None:
+    """``OUT = P + B[:, nv:] DN`` row by row."""
+    nx, nd = P.shape[0], DN.shape[0]
+    n_var = var.shape[0]
+    for r in range(P.shape[1]):
+        p = 0
+        for i in range(nx):
+            acc = P[i, r]
+            for d in range(nd):
+                c = c0[i, nv + d]
+                if c != 0.0:
+                    acc += c * DN[d, r]
+            while p < n_var and var[p, 0] == i:
+                j = var[p, 1]
+                if j >= nv:
+                    acc += M[p, r] * DN[j - nv, r]
+                p += 1
+            OUT[i, r] = acc
+
+
 def step_scratch(nx: int, n_dof: int, n_var: int, rows: int) -> tuple[np.ndarray, ...]:
     """Work arrays ``(F, T, SM, M, P, N0, DN, HA, HB)`` of :func:`step_lanes` for ``rows``
     lanes (``HA``, ``HB`` carry the history of the multistep form between steps)."""
@@ -185,8 +262,8 @@ def step_lanes(
 ) -> None:
     """One exact-linear / ETD2 step of every row (see :meth:`NonlinearPlant.step`).
 
-    ``X`` (n_x, rows) -> ``OUT`` (may not alias ``X``); ``U`` (n_motors, rows) held
-    voltages.  The arguments after ``OUT`` are the work arrays of :func:`step_scratch`:
+    ``X`` (n_x, rows) -> ``OUT`` (may be ``X`` itself: ``X`` is not read once ``OUT`` is
+    written); ``U`` (n_motors, rows) held voltages.  The arguments after ``OUT`` are the work arrays of :func:`step_scratch`:
     the exact step blocks ``[Phi, Gamma_B, Gamma1_G, Gamma2_G/h]`` of a row are the
     constant ``c0`` plus the fitted entries ``var`` whose values for each row ``M``
     (n_var, rows) holds; ``F`` ends with the forces at the start of the step.
@@ -213,13 +290,14 @@ def step_lanes(
     forces_lanes(X, U, geo, mot, lay, LD, F, T)
     if refresh:
         h2 = 0.5 * dt
-        for d in range(nd):
-            for r in range(L):
-                SM[d, r] = F[2 * nd + d, r]
         if lay[4]:
             # inverse inertia at the predicted mid-step pose
             for r in range(L):
                 SM[0, r] = F[2 * nd, r] + F[3 * nd, r] * (X[1, r] * F[4 * nd + 1, r]) * h2
+        else:
+            for d in range(nd):
+                for r in range(L):
+                    SM[d, r] = F[2 * nd + d, r]
         # the fitted entries of the exact blocks at each row's inverse inertia (Horner in z)
         if s_half > 0.0:
             for r in range(L):
@@ -247,41 +325,47 @@ def step_lanes(
             HA[d, r] = a
             HB[d, r] = b
     # the step with N held at N0: constant entries of the blocks, then the fitted ones
-    for i in range(nx):
-        for r in range(L):
-            P[i, r] = 0.0
-        for j in range(nx):
-            c = c0[i, j]
-            if c != 0.0:
-                for r in range(L):
-                    P[i, r] += c * X[j, r]
-        for j in range(nu):
-            c = c0[i, nx + j]
-            if c != 0.0:
-                for r in range(L):
-                    P[i, r] += c * U[j, r]
-        for d in range(nd):
-            c = c0[i, nx + nu + d]
-            if c != 0.0:
-                for r in range(L):
-                    P[i, r] += c * N0[d, r]
-    for p in range(n_var):
-        i, j = var[p, 0], var[p, 1]
-        if j < nx:
+    if L <= FUSED_MAX_ROWS:
+        _predict_fused(X, U, N0, c0, var, M, P)
+    else:
+        for i in range(nx):
             for r in range(L):
-                P[i, r] += M[p, r] * X[j, r]
-        elif j < nx + nu:
-            for r in range(L):
-                P[i, r] += M[p, r] * U[j - nx, r]
-        elif j < nv:
-            for r in range(L):
-                P[i, r] += M[p, r] * N0[j - nx - nu, r]
+                P[i, r] = 0.0
+            for j in range(nx):
+                c = c0[i, j]
+                if c != 0.0:
+                    for r in range(L):
+                        P[i, r] += c * X[j, r]
+            for j in range(nu):
+                c = c0[i, nx + j]
+                if c != 0.0:
+                    for r in range(L):
+                        P[i, r] += c * U[j, r]
+            for d in range(nd):
+                c = c0[i, nx + nu + d]
+                if c != 0.0:
+                    for r in range(L):
+                        P[i, r] += c * N0[d, r]
+        for p in range(n_var):
+            i, j = var[p, 0], var[p, 1]
+            if j < nx:
+                for r in range(L):
+                    P[i, r] += M[p, r] * X[j, r]
+            elif j < nx + nu:
+                for r in range(L):
+                    P[i, r] += M[p, r] * U[j - nx, r]
+            elif j < nv:
+                for r in range(L):
+                    P[i, r] += M[p, r] * N0[j - nx - nu, r]
     if not history:
         # the change of N over the step from its value at the predicted end (ETD2RK)
         forces_lanes(P, U, geo, mot, lay, LD, F, T)
         for d in range(nd):
             for r in range(L):
                 DN[d, r] = F[2 * nd + d, r] * (F[d, r] + F[nd + d, r]) - SM[d, r] * F[d, r] - N0[d, r]
+    if L <= FUSED_MAX_ROWS:
+        _correct_fused(P, DN, c0, var, M, nv, OUT)
+        return
     for i in range(nx):
         for r in range(L):
             OUT[i, r] = P[i, r]

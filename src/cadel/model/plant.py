@@ -639,6 +639,14 @@ class NonlinearPlant:
         self._cache[key] = (coeffs, s_mid, s_half)
         return coeffs, s_mid, s_half
 
+    def cache_get(self, key: tuple) -> Any:
+        """A discretisation cached on this plant (``None`` if absent): the step blocks
+        depend only on the plant, the step and, for a closed loop, the controller."""
+        return self._cache.get(key)
+
+    def cache_put(self, key: tuple, value: tuple) -> None:
+        self._cache[key] = value
+
     # -- the compiled kernels (cadel.model._kernels) -------------------------------------
     def _kernel_params(self) -> tuple[FloatArray, FloatArray, NDArray[np.int64], FloatArray]:
         if self._params is None:

@@ -151,7 +151,6 @@ def run_chunk(
     XC = np.zeros((nc, L))
     XCN = np.empty((nc, L))
     W = np.zeros((7, L))
-    Uo = np.empty(L)
     Vo = np.empty(L)
     U = np.empty((nu, L))
     # work arrays of step_lanes (see cadel.model._kernels.step_scratch)
@@ -166,65 +165,70 @@ def run_chunk(
     HB = np.empty((nd, L))
     A = np.empty((6, L))
     TH = np.empty(L)
-    OM = np.empty(L)
-    TM = np.empty(L)
     alive = np.ones(L, dtype=np.bool_)
+    # the controller's output is the first motor's command; W[0] the measured angle
+    U0 = U[0]
+    TM = W[0]
     # measurement delay line (angle, speed), filled with the first measurement
     buf_th = np.empty((delay + 1, L))
     buf_om = np.empty((delay + 1, L))
     _quantise_lanes(X, 0, tick, enc_offset, lo, TH)
-    _quantise_lanes(X, 1, vel_unit, zero, lo, OM)
     for q in range(delay + 1):
         for r in range(L):
             buf_th[q, r] = TH[r]
-            buf_om[q, r] = OM[r]
+    _quantise_lanes(X, 1, vel_unit, zero, lo, TH)
+    for q in range(delay + 1):
+        for r in range(L):
+            buf_om[q, r] = TH[r]
     head = 0
     ir = 0
     for k in range(n_steps):
-        _quantise_lanes(X, 0, tick, enc_offset, lo, TH)
-        _quantise_lanes(X, 1, vel_unit, zero, lo, OM)
+        # measure: W[0] angle, W[1] speed (if the controller reads it)
         if delay > 0:
             old = head + 1
             if old > delay:
                 old = 0
+            _quantise_lanes(X, 0, tick, enc_offset, lo, TH)
             for r in range(L):
                 buf_th[head, r] = TH[r]
-                buf_om[head, r] = OM[r]
-                TM[r] = buf_th[old, r]
-                OM[r] = buf_om[old, r]
+                W[0, r] = buf_th[old, r]
+            if uses_velocity:
+                _quantise_lanes(X, 1, vel_unit, zero, lo, TH)
+                for r in range(L):
+                    buf_om[head, r] = TH[r]
+                    W[1, r] = buf_om[old, r]
             head = old
         else:
-            for r in range(L):
-                TM[r] = TH[r]
-        for r in range(L):
-            W[0, r] = TM[r]
-            W[1, r] = OM[r] if uses_velocity else 0.0
+            _quantise_lanes(X, 0, tick, enc_offset, lo, TM)
+            if uses_velocity:
+                _quantise_lanes(X, 1, vel_unit, zero, lo, TH)
+                for r in range(L):
+                    W[1, r] = TH[r]
         for j in range(5):
             rj = ref[k, j]
             for r in range(L):
                 W[2 + j, r] = rj
-        controller_step_lanes(XC, W, Ad, Bd, C, D, Ld, u_max, XCN, Uo, Vo)
-        for i in range(nc):
+        controller_step_lanes(XC, W, Ad, Bd, C, D, Ld, u_max, XCN, U0, Vo)
+        XC[:, :] = XCN
+        for i in range(1, nu):
             for r in range(L):
-                XC[i, r] = XCN[i, r]
-        for i in range(nu):
-            for r in range(L):
-                U[i, r] = Uo[r]
+                U[i, r] = U0[r]
         for sub in range(substeps):
             first = k == 0 and sub == 0
             refresh = (k * substeps + sub) % REFRESH_EVERY == 0
+            record = sub == 0 and k % record_every == 0 and ir < n_rec
+            # the step writes its result over X (it reads X only before writing), except
+            # when the start state is still to be recorded
             step_lanes(X, U, h, c0, var, cvar, s_mid, s_half, geo, mot, lay, LD, refresh, not first,
-                       XN, F, T, SM, M, P, N0, DN, HA, HB)
-            if sub == 0 and k % record_every == 0 and ir < n_rec:
+                       XN if record else X, F, T, SM, M, P, N0, DN, HA, HB)
+            if record:
                 if first:
                     # the first step evaluated the forces again at its predicted end
                     forces_lanes(X, U, geo, mot, lay, LD, F, T)
                 # F holds the forces of the state X at the start of the step
-                _record(X, U, Uo, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec)
+                _record(X, U, U0, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec)
                 ir += 1
-            for i in range(nx):
-                for r in range(L):
-                    X[i, r] = XN[i, r]
+                X[:, :] = XN
         # an unstable loop diverges: its row keeps NaN in the record from here on
         n_alive = 0
         for r in range(L):

@@ -97,11 +97,19 @@ def continuous_kernel_args(plant: NonlinearPlant, ctrl: LinearController, h: flo
             "the continuous-controller option needs the coupled plant with a driver "
             "state (driver.time_constant_s > 0)"
         )
-    s_lo, s_hi = plant.inv_inertia_range()
-    coeffs, s_mid, s_half = fit_in_inverse_inertia(
-        lambda s: closed_loop_blocks(plant, ctrl, s, h), s_lo, s_hi
+    key = (
+        "closed-loop", float(h), bool(ctrl.uses_velocity),
+        *(np.ascontiguousarray(a, dtype=float).tobytes() for a in (ctrl.A, ctrl.B, ctrl.C, ctrl.D, ctrl.L)),
     )
-    return (*split_blocks(coeffs), float(s_mid), float(s_half))
+    cached = plant.cache_get(key)
+    if cached is None:
+        s_lo, s_hi = plant.inv_inertia_range()
+        coeffs, s_mid, s_half = fit_in_inverse_inertia(
+            lambda s: closed_loop_blocks(plant, ctrl, s, h), s_lo, s_hi
+        )
+        cached = (*split_blocks(coeffs), float(s_mid), float(s_half))
+        plant.cache_put(key, cached)
+    return cached
 
 
 def reference_taylor(samples: FloatArray, h: float) -> FloatArray:

@@ -62,7 +62,11 @@ class SimOptions:
         Run the controller in continuous time (for comparisons with continuous designs
         and ODE solvers; :mod:`cadel.sim.continuous`): its states are integrated with
         the plant's, the closed loop's linear part exactly, in steps of
-        ``dt / plant_substeps``; records stay on the ``dt * record_every`` grid.
+        ``continuous_step_s`` (default ``dt / plant_substeps``).
+    continuous_step_s : float, optional
+        Step of the continuous-controller option [s].  Records are taken every
+        ``record_every`` controller periods ``dt`` when the step divides them, else at
+        every ``record_every``-th step.
     """
 
     plant_substeps: int = 1
@@ -74,6 +78,7 @@ class SimOptions:
     start: str = "rest"
     extra_time_s: float = 0.0
     continuous_controller: bool = False
+    continuous_step_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.plant_substeps < 1:
@@ -82,6 +87,10 @@ class SimOptions:
             raise ConfigError(f"record_every must be >= 1, got {self.record_every}")
         if self.start not in ("rest", "hold"):
             raise ConfigError(f"start must be 'rest' or 'hold', got {self.start!r}")
+        if self.continuous_step_s is not None and not (
+            math.isfinite(self.continuous_step_s) and self.continuous_step_s > 0
+        ):
+            raise ConfigError(f"continuous_step_s must be a number > 0, got {self.continuous_step_s!r}")
         if not (math.isfinite(self.measurement_delay_s) and self.measurement_delay_s >= 0):
             raise ConfigError(
                 f"simulation.measurement_delay_s must be >= 0, got {self.measurement_delay_s!r}"
@@ -259,8 +268,12 @@ def _simulate_continuous(
             "quantisation and the measurement delay need the sampled loop"
         )
     dt = controller.dt_s
-    h = dt / opts.plant_substeps
-    record_every = opts.record_every * opts.plant_substeps
+    h = dt / opts.plant_substeps if opts.continuous_step_s is None else float(opts.continuous_step_s)
+    per_sample = dt / h
+    if abs(per_sample - round(per_sample)) < 1e-9 and round(per_sample) >= 1:
+        record_every = opts.record_every * int(round(per_sample))
+    else:
+        record_every = opts.record_every
     duration = trajectory.duration_s + opts.extra_time_s
     n_steps = int(round(duration / h)) + 1
     # the reference at t_k - h .. t_k + 2h of every step (at rest before the start)
@@ -289,7 +302,7 @@ def _simulate_continuous(
         signals=signals,
         reference=_take(mref, idx + 1),
         model=plant.model,
-        dt_s=float(h * record_every / opts.record_every),
+        dt_s=float(h * record_every / opts.record_every),  # the recorded grid's period
         u_max_v=float(controller.u_max_v),
         diverged=~np.all(np.isfinite(rec[:, :, 0]), axis=1),
         options=opts,
