@@ -418,8 +418,9 @@ class NonlinearPlant:
     is integrated exactly with the matrix exponential over a step with the input held
     (zero-order hold); the rest (gravity, the variation of the reflected inertia, the
     centripetal term, Coulomb friction) is an acceleration ``N(x)`` held to first order
-    across the step (ETD2 predictor-corrector), so the scheme is exact for the linear
-    motor and second order in the nonlinear terms.
+    across the step (ETD2: predictor-corrector for a lone :meth:`step`, the multistep
+    form in the simulator's loop), so the scheme is exact for the linear motor and
+    second order in the nonlinear terms.
     """
 
     def __init__(

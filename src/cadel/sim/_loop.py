@@ -51,6 +51,13 @@ _NB = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
 @numba.njit(**{**_NB, "inline": "always"})
+def _copy(src: np.ndarray, dst: np.ndarray) -> None:
+    for i in range(src.shape[0]):
+        for r in range(src.shape[1]):
+            dst[i, r] = src[i, r]
+
+
+@numba.njit(**{**_NB, "inline": "always"})
 def _quantise_lanes(
     X: np.ndarray, row: int, step: float, offset: np.ndarray, lo: int, dst: np.ndarray
 ) -> None:
@@ -136,7 +143,6 @@ def run_chunk(
     nc = Ad.shape[0]
     nu = nm
     h = dt / substeps
-    n_rec = rec.shape[1]
     n_load = load.shape[0]
     zero = np.zeros(rows)
     L = hi - lo
@@ -180,6 +186,37 @@ def run_chunk(
     for q in range(delay + 1):
         for r in range(L):
             buf_om[q, r] = TH[r]
+    _sampled_steps(
+        X, XN, LD, XC, XCN, W, Vo, U, U0, TM, TH, F, T, SM, M, P, N0, DN, HA, HB, A, alive,
+        buf_th, buf_om, zero, ref, n_steps, h, substeps, c0, var, cvar, s_mid, s_half, geo, mot, lay,
+        Ad, Bd, C, D, Ld, u_max, uses_velocity, tick, vel_unit, enc_offset, lo, delay,
+        record_every, rec,
+    )
+
+
+@numba.njit(**_NB, _nrt=False)
+def _sampled_steps(
+    X: np.ndarray, XN: np.ndarray, LD: np.ndarray, XC: np.ndarray, XCN: np.ndarray,
+    W: np.ndarray, Vo: np.ndarray, U: np.ndarray, U0: np.ndarray, TM: np.ndarray,
+    TH: np.ndarray, F: np.ndarray, T: np.ndarray, SM: np.ndarray, M: np.ndarray,
+    P: np.ndarray, N0: np.ndarray, DN: np.ndarray, HA: np.ndarray, HB: np.ndarray,
+    A: np.ndarray, alive: np.ndarray, buf_th: np.ndarray, buf_om: np.ndarray,
+    zero: np.ndarray, ref: np.ndarray, n_steps: int, h: float, substeps: int,
+    c0: np.ndarray, var: np.ndarray, cvar: np.ndarray, s_mid: float, s_half: float,
+    geo: np.ndarray, mot: np.ndarray, lay: np.ndarray,
+    Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, D: np.ndarray, Ld: np.ndarray,
+    u_max: float, uses_velocity: bool, tick: float, vel_unit: float, enc_offset: np.ndarray,
+    lo: int, delay: int, record_every: int, rec: np.ndarray,
+) -> None:
+    """The time loop of :func:`run_chunk` over arrays it allocated.
+
+    Compiled without the runtime's reference counting (``_nrt=False``: it allocates
+    nothing), so passing the arrays to the inlined kernels costs nothing; with
+    counting, those atomic increments and decrements were most of a single run's time.
+    """
+    nu = U.shape[0]
+    L = X.shape[1]
+    n_rec = rec.shape[1]
     head = 0
     ir = 0
     for k in range(n_steps):
@@ -209,7 +246,7 @@ def run_chunk(
             for r in range(L):
                 W[2 + j, r] = rj
         controller_step_lanes(XC, W, Ad, Bd, C, D, Ld, u_max, XCN, U0, Vo)
-        XC[:, :] = XCN
+        _copy(XCN, XC)
         for i in range(1, nu):
             for r in range(L):
                 U[i, r] = U0[r]
@@ -228,7 +265,7 @@ def run_chunk(
                 # F holds the forces of the state X at the start of the step
                 _record(X, U, U0, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec)
                 ir += 1
-                X[:, :] = XN
+                _copy(XN, X)
         # an unstable loop diverges: its row keeps NaN in the record from here on
         n_alive = 0
         for r in range(L):
@@ -263,7 +300,6 @@ def run_continuous_chunk(
     nd = lay[0]
     nrc = RC.shape[1]
     nu = nrc + 1
-    n_rec = rec.shape[1]
     n_load = load.shape[0]
     L = hi - lo
     Z = np.empty((nz, L))
@@ -292,6 +328,31 @@ def run_continuous_chunk(
     A = np.empty((6, L))
     TM = np.empty(L)
     alive = np.ones(L, dtype=np.bool_)
+    _continuous_steps(
+        Z, ZN, ZC, LD, W, Uo, Vo, U, UM, F, T, SM, M, P, N0, DN, HA, HB, A, TM, alive,
+        RV, RC, n_steps, h, c0, var, cvar, s_mid, s_half, geo, mot, lay,
+        C, D, u_max, uses_velocity, lo, record_every, rec,
+    )
+
+
+@numba.njit(**_NB, _nrt=False)
+def _continuous_steps(
+    Z: np.ndarray, ZN: np.ndarray, ZC: np.ndarray, LD: np.ndarray, W: np.ndarray,
+    Uo: np.ndarray, Vo: np.ndarray, U: np.ndarray, UM: np.ndarray, F: np.ndarray,
+    T: np.ndarray, SM: np.ndarray, M: np.ndarray, P: np.ndarray, N0: np.ndarray,
+    DN: np.ndarray, HA: np.ndarray, HB: np.ndarray, A: np.ndarray, TM: np.ndarray,
+    alive: np.ndarray, RV: np.ndarray, RC: np.ndarray, n_steps: int, h: float,
+    c0: np.ndarray, var: np.ndarray, cvar: np.ndarray, s_mid: float, s_half: float,
+    geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, C: np.ndarray, D: np.ndarray,
+    u_max: float, uses_velocity: bool, lo: int, record_every: int, rec: np.ndarray,
+) -> None:
+    """The time loop of :func:`run_continuous_chunk` (no reference counting, as
+    :func:`_sampled_steps`)."""
+    nd = lay[0]
+    nm = lay[1]
+    nrc = RC.shape[1]
+    L = Z.shape[1]
+    n_rec = rec.shape[1]
     ir = 0
     for k in range(n_steps):
         for r in range(L):
@@ -320,9 +381,7 @@ def run_continuous_chunk(
                 forces_lanes(Z, UM, geo, mot, lay, LD, F, T)
             _record(Z, UM, Uo, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec)
             ir += 1
-        for i in range(nz):
-            for r in range(L):
-                Z[i, r] = ZN[i, r]
+        _copy(ZN, Z)
         n_alive = 0
         for r in range(L):
             alive[r] = alive[r] and abs(Z[0, r]) <= 1e6

@@ -180,15 +180,17 @@ def evaluate(pieces: list[Piece], t_s: ArrayLike) -> tuple[FloatArray, FloatArra
     s = np.clip(t, starts[0], end) - starts[idx]
     s = np.minimum(s, np.array([p.duration_s for p in pieces])[idx])
     c = C[idx]  # (..., 6)
-    powers = s[..., None] ** np.arange(DEGREE + 1)
-    q = np.sum(c * powers, axis=-1)
     k = np.arange(DEGREE + 1, dtype=float)
-    d1 = c[..., 1:] * k[1:]
-    qd = np.sum(d1 * powers[..., :-1], axis=-1)
-    d2 = d1[..., 1:] * k[1:-1]
-    qdd = np.sum(d2 * powers[..., :-2], axis=-1)
-    d3 = d2[..., 1:] * k[1:-2]
-    qddd = np.sum(d3 * powers[..., :-3], axis=-1)
+    out = []
+    for _order in range(4):
+        # Horner in s over this derivative's coefficients
+        acc = c[..., -1].copy()
+        for j in range(c.shape[-1] - 2, -1, -1):
+            acc *= s
+            acc += c[..., j]
+        out.append(acc)
+        c = c[..., 1:] * k[1 : c.shape[-1]]
+    q, qd, qdd, qddd = out
     after = t > end
     if np.any(after):
         qd = np.where(after, 0.0, qd)
