@@ -61,6 +61,32 @@ def test_a_batch_equals_single_runs_bit_for_bit(model, setup):
     np.testing.assert_array_equal(same.signals["theta"][1], one.signals["theta"][0])
 
 
+def test_a_large_batch_with_imperfections_equals_its_single_run_bit_for_bit(model, setup):
+    # 10 rows: two chunks of 5 on two cores, so the rows run through the vectorised
+    # loops (a vector body and its remainder); a single run takes the row-by-row path.
+    # The encoder offset is drawn per row from the seed, so row 0 is the single run.
+    traj, designs = setup
+    ctrl = designs["lqr-bryson+ff"].controller
+    loads = [model.with_load(mass_kg=m).load for m in np.linspace(1.1, 2.1, 10)]
+    opts = SimOptions(record_every=10, encoder_quantisation=True, measurement_delay_s=2e-3)
+    batch = simulate(ctrl, NonlinearPlant(model, loads=loads), traj, options=opts)
+    one = simulate(ctrl, NonlinearPlant(model, loads=loads[:1]), traj, options=opts)
+    for name, sig in batch.signals.items():
+        np.testing.assert_array_equal(sig[0], one.signals[name][0], err_msg=name)
+    assert not np.array_equal(batch.signals["theta"][4], batch.signals["theta"][0])
+
+
+def test_a_large_batch_without_imperfections_equals_single_runs(model, setup):
+    traj, designs = setup
+    ctrl = designs["pid-spec+ff"].controller
+    loads = [model.with_load(mass_kg=m).load for m in np.linspace(1.1, 2.1, 10)]
+    batch = simulate(ctrl, NonlinearPlant(model, loads=loads), traj, options=SimOptions(record_every=10))
+    for i in (0, 4, 9):
+        one = simulate(ctrl, NonlinearPlant(model, loads=[loads[i]]), traj, options=SimOptions(record_every=10))
+        for name, sig in batch.signals.items():
+            np.testing.assert_array_equal(sig[i], one.signals[name][0], err_msg=f"row {i} {name}")
+
+
 def test_runs_are_deterministic_for_a_seed(model, setup):
     traj, designs = setup
     ctrl = designs["pid-spec"].controller

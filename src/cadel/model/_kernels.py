@@ -41,13 +41,6 @@ _NB = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 # passes every array by reference count, which costs more than the arithmetic here.
 _INL = {**_NB, "inline": "always"}
 
-def forces_rows_count(n_dof: int) -> int:
-    """Rows of the forces array ``F``: the linear motor torque, every other torque, the
-    inverse inertia and its slope with the elbow angle (``n_dof`` rows each), then the
-    Jacobian ``J = dtheta/dalpha`` and ``1/J`` (NaN when uncoupled)."""
-    return 4 * n_dof + 2
-
-
 @numba.njit(**_INL)
 def _sine(theta: float, c0: float, i2rho: float, l0: float, R: float) -> tuple[float, float]:
     """Cable length ``l = l0 - R theta`` and ``sin(alpha + psi) = (c0 - l^2) / (2 rho)``
@@ -119,8 +112,10 @@ def forces_lanes(
     X: np.ndarray, U: np.ndarray, geo: np.ndarray, mot: np.ndarray, lay: np.ndarray,
     LD: np.ndarray, F: np.ndarray, T: np.ndarray,
 ) -> None:
-    """Torques, inverse inertia and Jacobian of every row into ``F`` (rows of
-    :func:`forces_rows_count`); ``T`` (2, rows) is scratch."""
+    """Torques, inverse inertia and Jacobian of every row into ``F``, shape
+    (4 n_dof + 2, rows): the linear motor torque, every other torque, the inverse
+    inertia and its slope with the elbow angle (``n_dof`` rows each), then the Jacobian
+    ``J = dtheta/dalpha`` and ``1/J`` (NaN when uncoupled).  ``T`` (2, rows) is scratch."""
     nd, n_mot, coupled = lay[0], lay[1], lay[4]
     kt, fm, im = mot[0], mot[4], mot[5]
     tc, izone = mot[8], 1.0 / mot[9]
@@ -241,17 +236,6 @@ def _correct_fused(
             OUT[i, r] = acc
 
 
-def step_scratch(nx: int, n_dof: int, n_var: int, rows: int) -> tuple[np.ndarray, ...]:
-    """Work arrays ``(F, T, SM, M, P, N0, DN, HA, HB)`` of :func:`step_lanes` for ``rows``
-    lanes (``HA``, ``HB`` carry the history of the multistep form between steps)."""
-    e = np.empty
-    nd = (n_dof, rows)
-    return (
-        e((forces_rows_count(n_dof), rows)), e((2, rows)), e(nd), e((max(n_var, 1), rows)),
-        e((nx, rows)), e(nd), e(nd), e(nd), e(nd),
-    )
-
-
 @numba.njit(**_INL)
 def step_lanes(
     X: np.ndarray, U: np.ndarray, dt: float, c0: np.ndarray, var: np.ndarray,
@@ -263,10 +247,13 @@ def step_lanes(
     """One exact-linear / ETD2 step of every row (see :meth:`NonlinearPlant.step`).
 
     ``X`` (n_x, rows) -> ``OUT`` (may be ``X`` itself: ``X`` is not read once ``OUT`` is
-    written); ``U`` (n_motors, rows) held voltages.  The arguments after ``OUT`` are the work arrays of :func:`step_scratch`:
-    the exact step blocks ``[Phi, Gamma_B, Gamma1_G, Gamma2_G/h]`` of a row are the
-    constant ``c0`` plus the fitted entries ``var`` whose values for each row ``M``
-    (n_var, rows) holds; ``F`` ends with the forces at the start of the step.
+    written); ``U`` (n_motors, rows) held voltages.  After ``OUT``, work arrays with
+    rows as their last axis: ``F`` (4 n_dof + 2) the forces (ends with those of the
+    start of the step), ``T`` (2), ``SM`` (n_dof) the inverse inertia of the linear
+    part, ``M`` (max(n_var, 1)) the fitted entries of each row's blocks (the blocks
+    ``[Phi, Gamma_B, Gamma1_G, Gamma2_G/h]`` are ``c0`` plus these at ``var``),
+    ``P`` (n_x), ``N0``, ``DN``, ``HA``, ``HB`` (n_dof; ``HA``, ``HB`` carry the
+    previous step's forces).
 
     The linear part is integrated exactly for the inverse inertia ``SM`` of each row.
     With ``refresh`` it is set to the value at the predicted mid-step pose and ``M``
@@ -278,7 +265,7 @@ def step_lanes(
     * ``history=False``: a predictor step and a second evaluation of the forces at its
       end (ETD2RK, Cox & Matthews 2002), for a first step or a lone step;
     * ``history=True``: the previous step's forces kept in ``HA``, ``HB`` (ETD2 in its
-      multistep form, Cox & Matthews 2002 eq. 6): one evaluation of the forces a step.
+      multistep form, Cox & Matthews 2002): one evaluation of the forces a step.
     """
     nd = lay[0]
     nx = X.shape[0]

@@ -159,7 +159,7 @@ def run_chunk(
     W = np.zeros((7, L))
     Vo = np.empty(L)
     U = np.empty((nu, L))
-    # work arrays of step_lanes (see cadel.model._kernels.step_scratch)
+    # work arrays of step_lanes
     F = np.empty((4 * nd + 2, L))
     T = np.empty((2, L))
     SM = np.empty((nd, L))
