@@ -70,7 +70,7 @@ def plan_figures(ref, model) -> dict[str, Figure]:  # noqa: ANN001 - MotorRefere
     ax[0].axhline(model.pretension_n, color="r", ls="--", lw=0.8, label="pretension")
     ax[0].set_ylabel("cable tension [N]")
     ax[0].set_title("required tension per cable and motor torque")
-    ax[0].legend(loc="best")
+    ax[0].legend(loc="upper right")
     torque = model.required_motor_torque(ref.elbow.alpha, ref.elbow.dalpha, ref.elbow.ddalpha)
     ax[1].plot(t, torque)
     ax[1].set_ylabel("motor torque [N·m]")

@@ -177,7 +177,7 @@ def _figure(log: SessionLog, sim: Any) -> Any:
         a.plot(sim_c["t_s"], sim_c["theta_rad"], lw=0.8, alpha=0.7, label="simulated")
     a.set_ylabel("motor angle θ [rad]")
     a.set_title("motor angles")
-    a.legend(loc="best")
+    a.legend(loc="upper right")
     a = ax[0, 1]
     a.plot(t, np.degrees(s["alpha_ref_rad"] - s["alpha_rad"]), lw=1, label="session")
     if sim_c is not None:
@@ -186,7 +186,7 @@ def _figure(log: SessionLog, sim: Any) -> Any:
         )
     a.set_ylabel("error α_ref − α [deg]")
     a.set_title("elbow tracking error")
-    a.legend(loc="best")
+    a.legend(loc="upper right")
     a = ax[1, 0]
     a.plot(t, 1e3 * (s["theta_ref_rad"] - s["theta_rad_1"]), lw=1, label="motor 1")
     if "theta_rad_2" in s:
@@ -195,7 +195,7 @@ def _figure(log: SessionLog, sim: Any) -> Any:
         a.plot(sim_c["t_s"], 1e3 * sim_c["error_motor_rad"], lw=0.8, alpha=0.8, label="simulated")
     a.set_ylabel("error θ_ref − θ [mrad]")
     a.set_title("motor-shaft tracking error")
-    a.legend(loc="best")
+    a.legend(loc="upper right")
     a = ax[1, 1]
     a.plot(t, s["pwm_duty_1"] * s["voltage_v_1"], lw=1, label="motor 1 (present PWM)")
     if "pwm_duty_2" in s:
@@ -204,21 +204,21 @@ def _figure(log: SessionLog, sim: Any) -> Any:
         a.plot(sim_c["t_s"], sim_c["u_v"], lw=0.8, alpha=0.8, label="simulated")
     a.set_ylabel("voltage [V]")
     a.set_title("motor voltage")
-    a.legend(loc="best")
+    a.legend(loc="upper right")
     a = ax[2, 0]
     a.plot(t, s["omega_rad_s_1"], lw=1, label="motor 1")
     if sim_c is not None:
         a.plot(sim_c["t_s"], sim_c["omega_rad_s"], lw=0.8, alpha=0.8, label="simulated")
     a.set_ylabel("motor speed [rad/s]")
     a.set_xlabel("time [s]")
-    a.legend(loc="best")
+    a.legend(loc="upper right")
     a = ax[2, 1]
     a.plot(t, 1e3 * s["loop_period_s"], lw=0.8)
     a.axhline(1e3 * log.header["dt_s"], color="k", ls="--", lw=0.8, label="nominal")
     a.set_ylabel("loop period [ms]")
     a.set_xlabel("time [s]")
     a.set_title("control-loop period")
-    a.legend(loc="best")
+    a.legend(loc="upper right")
     for row in ax:
         for aa in row:
             aa.grid(alpha=0.3)

@@ -80,7 +80,7 @@ def run_figure(result, row: int = 0):  # noqa: ANN001, ANN201
     a.plot(t, c["theta_rad"][sl], lw=1, label="motor")
     a.set_ylabel("motor angle θ [rad]")
     a.set_title("motor shaft position (thesis Fig. 4.5)")
-    a.legend(loc="best")
+    a.legend(loc="upper right")
     # zoom on the first reversal (Fig. 4.6)
     a = ax[0, 1]
     ends = [p.t_end_s for p in result.trajectory.pieces]
@@ -108,7 +108,7 @@ def run_figure(result, row: int = 0):  # noqa: ANN001, ANN201
     a.axhline(-result.u_max_v, color="r", ls="--", lw=0.8, label="supply")
     a.set_ylabel("voltage [V]")
     a.set_title("motor voltage input (Fig. 4.9)")
-    a.legend(loc="best")
+    a.legend(loc="upper right")
     a = ax[3, 0]
     a.plot(t, 1e3 * c["cable_length_m"][sl], lw=1, color="C4")
     a.set_ylabel("cable length l [mm]")
@@ -157,7 +157,7 @@ def comparison_figures(results: Sequence[Any]) -> dict[str, Any]:
                 ax.set_title(f"all controllers ({label}); y limited to ±{lim:.3g}")
         else:
             ax.set_title(f"all controllers ({label})")
-        ax.legend(loc="best", fontsize=8, ncol=3)
+        ax.legend(loc="upper right", fontsize=8, ncol=3)
         figs[f"compare_{key}"] = fig
     return figs
 
