@@ -245,7 +245,7 @@ def simulate(
         name=controller.name,
         t_s=t,
         signals=signals,
-        reference=_take(mref, idx),
+        reference=mref if record_every == 1 else _take(mref, idx),
         model=plant.model,
         dt_s=dt,
         u_max_v=float(umax),

@@ -174,22 +174,33 @@ def evaluate(pieces: list[Piece], t_s: ArrayLike) -> tuple[FloatArray, FloatArra
     """
     t = np.asarray(t_s, dtype=float)
     starts = np.array([p.t_start_s for p in pieces])
-    C = np.array([p.coeffs for p in pieces])  # (n_pieces, 6)
-    idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(pieces) - 1)
+    durations = np.array([p.duration_s for p in pieces])
     end = pieces[-1].t_end_s
-    s = np.clip(t, starts[0], end) - starts[idx]
-    s = np.minimum(s, np.array([p.duration_s for p in pieces])[idx])
-    c = C[idx]  # (..., 6)
+    tc = np.clip(t, starts[0], end)
+    idx = np.clip(np.searchsorted(starts, tc, side="right") - 1, 0, len(pieces) - 1)
+    s = np.minimum(tc - starts[idx], durations[idx])
     k = np.arange(DEGREE + 1, dtype=float)
-    out = []
-    for _order in range(4):
-        # Horner in s over this derivative's coefficients
-        acc = c[..., -1].copy()
-        for j in range(c.shape[-1] - 2, -1, -1):
-            acc *= s
-            acc += c[..., j]
-        out.append(acc)
-        c = c[..., 1:] * k[1 : c.shape[-1]]
+    out = [np.empty_like(s) for _ in range(4)]
+    flat_idx, flat_s = idx.ravel(), s.ravel()
+    flat_out = [o.reshape(-1) for o in out]
+    if flat_idx.size and np.all(flat_idx[1:] >= flat_idx[:-1]):
+        # times in order (the usual grid): each piece is one slice, scalar coefficients
+        bounds = np.searchsorted(flat_idx, np.arange(len(pieces) + 1))
+        spans = [(j, bounds[j], bounds[j + 1]) for j in range(len(pieces)) if bounds[j + 1] > bounds[j]]
+    else:
+        spans = [(j, None, None) for j in range(len(pieces))]
+    for j, a0, a1 in spans:
+        sel = slice(a0, a1) if a0 is not None else (flat_idx == j)
+        x = flat_s[sel]
+        c = np.asarray(pieces[j].coeffs, dtype=float)
+        for order in range(4):
+            # Horner in s over this derivative's coefficients
+            acc = np.full_like(x, c[-1])
+            for cj in c[-2::-1]:
+                acc *= x
+                acc += cj
+            flat_out[order][sel] = acc
+            c = c[1:] * k[1 : c.shape[0]]
     q, qd, qdd, qddd = out
     after = t > end
     if np.any(after):
