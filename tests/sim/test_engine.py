@@ -87,6 +87,19 @@ def test_a_large_batch_without_imperfections_equals_single_runs(model, setup):
             np.testing.assert_array_equal(sig[i], one.signals[name][0], err_msg=f"row {i} {name}")
 
 
+def test_plant_substeps_refine_the_same_sampled_loop(model, setup):
+    # the plant integrated in 4 steps per controller period: the same sampled loop,
+    # recorded at the samples, within the integration error of one step per period
+    traj, designs = setup
+    ctrl = designs["pid-thesis"].controller
+    one = simulate(ctrl, NonlinearPlant(model), traj)
+    four = simulate(ctrl, NonlinearPlant(model), traj, options=SimOptions(plant_substeps=4))
+    assert four.t_s.shape == one.t_s.shape
+    np.testing.assert_allclose(four.t_s, one.t_s)
+    diff = np.max(np.abs(four.signals["theta"][0] - one.signals["theta"][0]))
+    assert 0 < diff < 1e-7
+
+
 def test_runs_are_deterministic_for_a_seed(model, setup):
     traj, designs = setup
     ctrl = designs["pid-spec"].controller
@@ -191,6 +204,19 @@ def test_continuous_controller_option_agrees_with_a_tight_radau_reference(model,
     assert err_fine < 1e-8
     assert err_coarse < 1e-7
     assert err_sampled > 10 * err_fine
+
+
+def test_continuous_option_batch_equals_single_runs(model, setup):
+    traj, designs = setup
+    ctrl = designs["poles-spec+ff"].controller
+    loads = [model.with_load(mass_kg=m).load for m in np.linspace(1.1, 2.1, 10)]
+    opts = SimOptions(continuous_controller=True, continuous_step_s=2e-3, record_every=5)
+    batch = simulate(ctrl, NonlinearPlant(model, loads=loads), traj, options=opts)
+    for i in (0, 7):
+        one = simulate(ctrl, NonlinearPlant(model, loads=[loads[i]]), traj, options=opts)
+        for name, sig in batch.signals.items():
+            np.testing.assert_array_equal(sig[i], one.signals[name][0], err_msg=f"row {i} {name}")
+    assert not batch.diverged.any()
 
 
 def test_continuous_option_refuses_sampling_imperfections(model, setup):
