@@ -36,10 +36,12 @@ def emulate(ids: str, baud: int, wire_timing: bool, coupled: bool) -> None:
     from cadel.hardware.emulator import Emulator
 
     emu = Emulator(_parse_ids(ids), baud=baud, wire_timing=wire_timing, coupled=coupled)
-    emu.start()
-    click.echo(emu.port)
-    click.echo(f"emulating XL430-W250-T ids {emu.ids} at {baud} baud; Ctrl-C to stop", err=True)
+    # Ctrl-C is a normal stop from the moment the port exists (a client may stop us as
+    # soon as it has read the port, even before the loop below is reached)
     try:
+        emu.start()
+        click.echo(emu.port)
+        click.echo(f"emulating XL430-W250-T ids {emu.ids} at {baud} baud; Ctrl-C to stop", err=True)
         emu.run_forever()
     except KeyboardInterrupt:
         pass
