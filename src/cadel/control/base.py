@@ -126,13 +126,18 @@ def discretize(
         m[:nc, nc : nc + nw] = B * dt_s
         m[:nc, nc + nw :] = L * dt_s
         e = scipy.linalg.expm(m)
-        return e[:nc, :nc], e[:nc, nc : nc + nw], e[:nc, nc + nw :]
+        # contiguous copies: the compiled step sees one array type for every design
+        return (
+            np.ascontiguousarray(e[:nc, :nc]),
+            np.ascontiguousarray(e[:nc, nc : nc + nw]),
+            np.ascontiguousarray(e[:nc, nc + nw :]),
+        )
     if method == "tustin":
         i = np.eye(nc)
         lhs = i - A * dt_s / 2.0
         ad = np.linalg.solve(lhs, i + A * dt_s / 2.0)
         bl = np.linalg.solve(lhs, np.hstack([B, L]) * dt_s)
-        return ad, bl[:, :nw], bl[:, nw:]
+        return ad, np.ascontiguousarray(bl[:, :nw]), np.ascontiguousarray(bl[:, nw:])
     raise ConfigError(f"discretization must be one of {DISCRETIZATIONS}, got {method!r}")
 
 

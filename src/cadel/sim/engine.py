@@ -231,8 +231,7 @@ def simulate(
     args = (
         np.ascontiguousarray(x0), ref, n_steps, dt, substeps,
         c0, var, cvar, s_mid, s_half, geo, mot, lay, load,
-        np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), np.ascontiguousarray(C),
-        np.ascontiguousarray(D), np.ascontiguousarray(Ld), float(umax),
+        _writable(Ad), _writable(Bd), _writable(C), _writable(D), _writable(Ld), float(umax),
         bool(controller.uses_velocity), tick, vel_unit, enc_offset, delay,
         record_every, rec,
     )
@@ -290,7 +289,7 @@ def _simulate_continuous(
     _, _, _, _, _, geo, mot, lay, load = plant.kernel_args(h)
     args = (
         z0, RV, RC, n_steps, h, plant.n_states, c0, var, cvar, s_mid, s_half, geo, mot, lay, load,
-        np.ascontiguousarray(controller.C), np.ascontiguousarray(controller.D),
+        _writable(controller.C), _writable(controller.D),
         float(controller.u_max_v), bool(controller.uses_velocity), record_every, rec,
     )
     _run_chunks(run_continuous_chunk, rows, args)
@@ -308,6 +307,12 @@ def _simulate_continuous(
         options=opts,
         trajectory=trajectory,
     )
+
+
+def _writable(a: Any) -> FloatArray:
+    """A C-ordered, writable float64 copy: the compiled loop then has one signature
+    (designs hand over some matrices read-only, which would compile it a second time)."""
+    return np.array(a, dtype=np.float64, order="C")
 
 
 def _run_chunks(kernel: Any, rows: int, args: tuple) -> None:
