@@ -267,14 +267,6 @@ class LinearController:
         )
         return u
 
-    def with_period(self, dt_s: float) -> LinearController:
-        """The same continuous controller discretised for another sample period."""
-        return LinearController(
-            self.name, self.A, self.B, self.C, self.D, self.L, dt_s=dt_s, u_max_v=self.u_max_v,
-            uses_velocity=self.uses_velocity, discretization=self.discretization,
-            state_names=self.state_names,
-        )
-
     def kernel_args(self) -> tuple:
         """``(Ad, Bd, C, D, Ld, u_max_v)`` for :func:`cadel.control._kernel.controller_step_row`."""
         return (self.Ad, self.Bd, self.C, self.D, self.Ld, self.u_max_v)

@@ -369,14 +369,27 @@ def step_lanes(
 
 
 # -- row-major entry points for NonlinearPlant (and the emulator through it) ---------------
-@numba.njit(**_NB)
-def _load_lanes(load: np.ndarray, rows: int) -> np.ndarray:
-    LD = np.empty((4, rows))
-    shared = load.shape[0] == 1
-    for r in range(rows):
+@numba.njit(**_INL)
+def load_lanes(load: np.ndarray, lo: int, L: int) -> np.ndarray:
+    """The loads ``[m, l_c, I_e, b]`` of rows ``lo .. lo + L`` as lanes (4, L); one row of
+    ``load`` is shared by every row."""
+    LD = np.empty((4, L))
+    n_load = load.shape[0]
+    for r in range(L):
         for q in range(4):
-            LD[q, r] = load[0 if shared else r, q]
+            LD[q, r] = load[(lo + r) % n_load, q]
     return LD
+
+
+@numba.njit(**_INL)
+def step_work(nx: int, nd: int, n_var: int, L: int) -> tuple:
+    """The work arrays ``(F, T, SM, M, P, N0, DN, HA, HB)`` of :func:`step_lanes` for
+    ``L`` rows (allocated once per run, reused at every step)."""
+    e = np.empty
+    return (
+        e((4 * nd + 2, L)), e((2, L)), e((nd, L)), e((max(n_var, 1), L)), e((nx, L)),
+        e((nd, L)), e((nd, L)), e((nd, L)), e((nd, L)),
+    )
 
 
 @numba.njit(**_NB)
@@ -387,20 +400,11 @@ def step_rows(
 ) -> np.ndarray:
     """:func:`step_lanes` for row-major ``X`` (rows, n_x), ``U`` (rows, n_motors)."""
     rows, nx = X.shape
-    nd = lay[0]
     Xl = np.ascontiguousarray(X.T)
     Ul = np.ascontiguousarray(U.T)
     OUT = np.empty((nx, rows))
-    LD = _load_lanes(load, rows)
-    F = np.empty((4 * nd + 2, rows))
-    T = np.empty((2, rows))
-    SM = np.empty((nd, rows))
-    M = np.empty((max(var.shape[0], 1), rows))
-    P = np.empty((nx, rows))
-    N0 = np.empty((nd, rows))
-    DN = np.empty((nd, rows))
-    HA = np.empty((nd, rows))
-    HB = np.empty((nd, rows))
+    LD = load_lanes(load, 0, rows)
+    F, T, SM, M, P, N0, DN, HA, HB = step_work(nx, lay[0], var.shape[0], rows)
     step_lanes(Xl, Ul, dt, c0, var, cvar, s_mid, s_half, geo, mot, lay, LD, True, False, OUT,
                F, T, SM, M, P, N0, DN, HA, HB)
     return np.ascontiguousarray(OUT.T)
@@ -417,7 +421,7 @@ def forces_rows(
     Ul = np.ascontiguousarray(U.T)
     F = np.empty((4 * nd + 2, rows))
     T = np.empty((2, rows))
-    forces_lanes(Xl, Ul, geo, mot, lay, _load_lanes(load, rows), F, T)
+    forces_lanes(Xl, Ul, geo, mot, lay, load_lanes(load, 0, rows), F, T)
     acc = np.empty((rows, nd))
     inv = np.empty((rows, nd))
     alpha = np.empty(rows)

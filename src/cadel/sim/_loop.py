@@ -19,7 +19,9 @@ import numba
 import numpy as np
 
 from cadel.control._kernel import controller_output_lanes, controller_step_lanes
-from cadel.model._kernels import armature_lanes, elbow_from_motor, forces_lanes, step_lanes
+from cadel.model._kernels import (
+    armature_lanes, elbow_from_motor, forces_lanes, load_lanes, step_lanes, step_work,
+)
 
 #: Columns of the recorded signals, per row and recorded sample.
 RECORD = (
@@ -143,32 +145,17 @@ def run_chunk(
     nc = Ad.shape[0]
     nu = nm
     h = dt / substeps
-    n_load = load.shape[0]
     zero = np.zeros(rows)
     L = hi - lo
-    X = np.empty((nx, L))
+    X = np.ascontiguousarray(X0[lo : lo + L].T)
     XN = np.empty((nx, L))
-    LD = np.empty((4, L))
-    for r in range(L):
-        for i in range(nx):
-            X[i, r] = X0[lo + r, i]
-        for q in range(4):
-            LD[q, r] = load[(lo + r) % n_load, q]
+    LD = load_lanes(load, lo, L)
     XC = np.zeros((nc, L))
     XCN = np.empty((nc, L))
     W = np.zeros((7, L))
     Vo = np.empty(L)
     U = np.empty((nu, L))
-    # work arrays of step_lanes
-    F = np.empty((4 * nd + 2, L))
-    T = np.empty((2, L))
-    SM = np.empty((nd, L))
-    M = np.empty((max(var.shape[0], 1), L))
-    P = np.empty((nx, L))
-    N0 = np.empty((nd, L))
-    DN = np.empty((nd, L))
-    HA = np.empty((nd, L))
-    HB = np.empty((nd, L))
+    F, T, SM, M, P, N0, DN, HA, HB = step_work(nx, nd, var.shape[0], L)
     A = np.empty((6, L))
     TH = np.empty(L)
     alive = np.ones(L, dtype=np.bool_)
@@ -300,31 +287,17 @@ def run_continuous_chunk(
     nd = lay[0]
     nrc = RC.shape[1]
     nu = nrc + 1
-    n_load = load.shape[0]
     L = hi - lo
-    Z = np.empty((nz, L))
+    Z = np.ascontiguousarray(Z0[lo : lo + L].T)
     ZN = np.empty((nz, L))
-    LD = np.empty((4, L))
-    for r in range(L):
-        for i in range(nz):
-            Z[i, r] = Z0[lo + r, i]
-        for q in range(4):
-            LD[q, r] = load[(lo + r) % n_load, q]
+    LD = load_lanes(load, lo, L)
     ZC = Z[nx:]
     W = np.zeros((7, L))
     Uo = np.empty(L)
     Vo = np.empty(L)
     U = np.empty((nu, L))
     UM = np.empty((nm, L))
-    F = np.empty((4 * nd + 2, L))
-    T = np.empty((2, L))
-    SM = np.empty((nd, L))
-    M = np.empty((max(var.shape[0], 1), L))
-    P = np.empty((nz, L))
-    N0 = np.empty((nd, L))
-    DN = np.empty((nd, L))
-    HA = np.empty((nd, L))
-    HB = np.empty((nd, L))
+    F, T, SM, M, P, N0, DN, HA, HB = step_work(nz, nd, var.shape[0], L)
     A = np.empty((6, L))
     TM = np.empty(L)
     alive = np.ones(L, dtype=np.bool_)

@@ -231,27 +231,14 @@ def simulate(
     args = (
         np.ascontiguousarray(x0), ref, n_steps, dt, substeps,
         c0, var, cvar, s_mid, s_half, geo, mot, lay, load,
-        _writable(Ad), _writable(Bd), _writable(C), _writable(D), _writable(Ld), float(umax),
+        Ad, Bd, C, D, Ld, float(umax),
         bool(controller.uses_velocity), tick, vel_unit, enc_offset, delay,
         record_every, rec,
     )
     _run_chunks(run_chunk, rows, args)
     idx = np.arange(n_rec) * record_every
-    t = t_all[idx]
-    signals = {name: rec[:, :, j] for j, name in enumerate(RECORD)}
-    diverged = ~np.all(np.isfinite(rec[:, :, 0]), axis=1)
-    return SimResult(
-        name=controller.name,
-        t_s=t,
-        signals=signals,
-        reference=mref if record_every == 1 else _take(mref, idx),
-        model=plant.model,
-        dt_s=dt,
-        u_max_v=float(umax),
-        diverged=diverged,
-        options=opts,
-        trajectory=trajectory,
-    )
+    reference = mref if record_every == 1 else _take(mref, idx)
+    return _result(controller, plant, trajectory, opts, t_all[idx], reference, dt, rec)
 
 
 def _simulate_continuous(
@@ -289,30 +276,33 @@ def _simulate_continuous(
     _, _, _, _, _, geo, mot, lay, load = plant.kernel_args(h)
     args = (
         z0, RV, RC, n_steps, h, plant.n_states, c0, var, cvar, s_mid, s_half, geo, mot, lay, load,
-        _writable(controller.C), _writable(controller.D),
+        controller.C, controller.D,
         float(controller.u_max_v), bool(controller.uses_velocity), record_every, rec,
     )
     _run_chunks(run_continuous_chunk, rows, args)
     idx = np.arange(n_rec) * record_every
-    signals = {name: rec[:, :, j] for j, name in enumerate(RECORD)}
+    # the recorded grid's period per record_every
+    period = float(h * record_every / opts.record_every)
+    return _result(controller, plant, trajectory, opts, idx * h, _take(mref, idx + 1), period, rec)
+
+
+def _result(
+    controller: LinearController, plant: NonlinearPlant, trajectory: Trajectory, opts: SimOptions,
+    t: FloatArray, reference: MotorReference, dt: float, rec: FloatArray,
+) -> SimResult:
+    """Wrap a filled record (rows, n_rec, N_RECORD) as a :class:`SimResult`."""
     return SimResult(
         name=controller.name,
-        t_s=np.arange(n_steps)[idx] * h,
-        signals=signals,
-        reference=_take(mref, idx + 1),
+        t_s=t,
+        signals={name: rec[:, :, j] for j, name in enumerate(RECORD)},
+        reference=reference,
         model=plant.model,
-        dt_s=float(h * record_every / opts.record_every),  # the recorded grid's period
+        dt_s=dt,
         u_max_v=float(controller.u_max_v),
         diverged=~np.all(np.isfinite(rec[:, :, 0]), axis=1),
         options=opts,
         trajectory=trajectory,
     )
-
-
-def _writable(a: Any) -> FloatArray:
-    """A C-ordered, writable float64 copy: the compiled loop then has one signature
-    (designs hand over some matrices read-only, which would compile it a second time)."""
-    return np.array(a, dtype=np.float64, order="C")
 
 
 def _run_chunks(kernel: Any, rows: int, args: tuple) -> None:
