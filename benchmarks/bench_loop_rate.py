@@ -16,7 +16,7 @@ session sets it).  A real adapter adds its USB latency (1 ms timer at best) on t
 
 Usage::
 
-    /work/venv/bin/python benchmarks/bench_loop_rate.py [--rates 200,500,1000,2000]
+    /work/venv/bin/python benchmarks/bench_loop_rate.py [--rates 200,500,1000]
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import numpy as np
 from cadel.config import load_scenario
 from cadel.hardware import protocol as p
 from cadel.hardware.emulator import spawn_emulator_process
+from cadel.hardware.calibration import calibrate_bus
 from cadel.hardware.bus import FEEDBACK_LENGTH, INDIRECT_DATA_1, DynamixelBus
 from cadel.hardware.log import read_log
 from cadel.hardware.session import prepare_session, run_session
@@ -63,6 +64,7 @@ def transaction_rate_hz(port: str, cycles: int = 400) -> float:
 
     bus = DynamixelBus(port, BAUD)
     bus.open(DeviceSetup(mode="pwm", ids=IDS, mount_signs=(1, -1)))
+    bus.assume_zero_here()  # the emulated arm rests at its zero pose
     bus.enable()
     zero = Command("pwm", np.zeros(len(IDS)))
     t0 = time.perf_counter()
@@ -77,7 +79,7 @@ def transaction_rate_hz(port: str, cycles: int = 400) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rates", default="200,500,1000,2000", help="target loop rates [Hz]")
+    ap.add_argument("--rates", default="200,500,1000", help="target loop rates [Hz]")
     args = ap.parse_args()
     emu, port = spawn_emulator_process((1, 2), baud=BAUD, wire_timing=True, coupled=True)
     bus_hz, n_bytes = bus_limited_rate_hz()
@@ -100,13 +102,18 @@ def main() -> None:
                         "session.mode=pwm",
                         "session.controller=pid-thesis",
                         f"session.rate_hz={rate}",
-                        "session.safety.overrun_factor=1000",
+                        'session.safety.disabled_monitors=["overrun"]',
                         f'session.port="{port}"',
                     ]
                 )
                 plan = prepare_session(sc)
                 log = Path(tmp) / f"bench-{rate:g}.jsonl"
-                res = run_session(plan, device=DynamixelBus(port, BAUD), log_path=log)
+                cal_bus = DynamixelBus(port, BAUD)
+                cal_bus.open(plan.setup)
+                cal = calibrate_bus(cal_bus, sc, plan.model, plan.model.geometry.zero_elbow_angle_rad)
+                cal_bus.close()
+                res = run_session(plan, device=DynamixelBus(port, BAUD), log_path=log,
+                                  calibration=cal)
                 lg = read_log(log)
                 per = lg.columns["loop_period_s"][lg.columns["phase"] == "cycle"][1:]
                 med, p99, mx = np.median(per), np.percentile(per, 99), np.max(per)

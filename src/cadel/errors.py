@@ -38,3 +38,7 @@ class SafetyStop(CadelError):
 
 class BusError(CadelError, OSError):
     """The servo bus failed (no answer, corrupt packet, port problem)."""
+
+
+class PortLostError(BusError):
+    """The serial port itself failed (adapter unplugged, I/O error): no retry can help."""

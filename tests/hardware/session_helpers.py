@@ -11,6 +11,7 @@ from cadel.config import load_scenario
 from cadel.hardware.bus import DynamixelBus
 from cadel.hardware.emulator import Emulator
 from cadel.hardware.log import SessionLog, read_log
+from cadel.hardware.calibration import Calibration, calibrate_bus
 from cadel.hardware.session import SessionResult, prepare_session, run_session
 
 from hw_helpers import BAUD, open_sdk
@@ -25,8 +26,9 @@ RATE_HZ = 100.0
 def short_scenario(mode: str = "pwm", controller: str = "pid-thesis", *extra: str):
     """The default scenario with the short cycle, 100 Hz and a quick controlled stop.
 
-    Loop overruns are effectively off (factor 1000) except where a test sets them: a
-    loaded 2-core machine may stall a period now and then.
+    The overrun monitor is disabled by its named switch except where a test sets
+    ``session.safety.disabled_monitors=[]``: a loaded 2-core machine may stall a period
+    now and then.
     """
     return load_scenario(
         overrides=[
@@ -34,7 +36,7 @@ def short_scenario(mode: str = "pwm", controller: str = "pid-thesis", *extra: st
             f"session.mode={mode}",
             f"session.controller={controller}",
             f"session.rate_hz={RATE_HZ}",
-            "session.safety.overrun_factor=1000",
+            'session.safety.disabled_monitors=["overrun"]',
             "session.stop_duration_s=0.05",
             *extra,
         ]
@@ -49,11 +51,26 @@ class Outcome:
     readback: dict[str, list[int]]
 
 
+def calibrate_emulator(emu: Emulator, plan, elbow_angle_rad: float | None = None,  # noqa: ANN001
+                       path: Path | None = None) -> Calibration:
+    """``cadel calibrate`` on an emulator: the forearm at ``elbow_angle_rad`` (default: the
+    emulated arm's true angle, as a therapist with a goniometer would measure it)."""
+    bus = DynamixelBus(emu.port, BAUD)
+    bus.open(plan.setup)
+    try:
+        alpha = emu.elbow_angle_rad if elbow_angle_rad is None else elbow_angle_rad
+        return calibrate_bus(bus, plan.scenario, plan.model, alpha, path=path)
+    finally:
+        bus.close()
+
+
 def run_on_emulator(
-    sc, log_path: Path, inject: Callable[[Emulator, Any], None] | None = None, at_s: float = 1.0
+    sc, log_path: Path, inject: Callable[[Emulator, Any], None] | None = None, at_s: float = 1.0,
+    calibration: Calibration | None = None,
 ) -> Outcome:
     """Run a session on an in-process emulator; inject a fault once the session time passes at_s.
 
+    The emulator is calibrated first at its true pose (unless ``calibration`` is given).
     After the session the servos' Torque Enable, Operating Mode, Bus Watchdog and
     Present Velocity are read back through the SDK.
     """
@@ -62,6 +79,7 @@ def run_on_emulator(
         ids=list(sc.session.ids), model=plan.model, baud=BAUD, wire_timing=True, coupled=True
     ) as emu:
         fired: list[float] = []
+        cal = calibration or calibrate_emulator(emu, plan)
 
         def progress(p) -> None:  # noqa: ANN001
             if inject is not None and not fired and p.t_s >= at_s:
@@ -69,7 +87,8 @@ def run_on_emulator(
                 inject(emu, plan)
 
         res = run_session(
-            plan, device=DynamixelBus(emu.port, BAUD), log_path=log_path, progress=progress
+            plan, device=DynamixelBus(emu.port, BAUD), log_path=log_path, progress=progress,
+            calibration=cal,
         )
         emu.faults.clear()
         sdk = open_sdk(emu)

@@ -39,6 +39,10 @@ def test_contract_open_enable_read_write_stop(device):
     assert isinstance(dev, Device)
     info = dev.open(DeviceSetup(mode="pwm", ids=(1, 2), mount_signs=(1, -1)))
     assert dev.n_motors == 2
+    if isinstance(dev, DynamixelBus):
+        with pytest.raises(BusError, match="zero is not established"):
+            dev.enable()  # never torque on from a pose it cannot establish
+        dev.assume_zero_here()  # a bench: the emulated arm is at its zero pose
     dev.enable()
     s0 = dev.read()
     for arr in (
@@ -85,11 +89,12 @@ def test_bus_configures_the_servos(tmp_path):
         assert (
             s2["drive_mode"] == xl430.DriveModeBit.TIME_BASED_PROFILE | xl430.DriveModeBit.REVERSE
         )
+        bus.assume_zero_here()
         bus.enable()
         assert s1["torque_enable"] == 1 and s2["bus_watchdog"] == 10  # 0.2 s / 20 ms
         st = bus.read()
         assert st.hardware_error.tolist() == [0, 0] and not st.watchdog_tripped.any()
-        assert FEEDBACK_LENGTH == 19
+        assert FEEDBACK_LENGTH == 20
         bus.write(Command("profile", np.array([1.0, 1.0]), accel_time_s=0.3, total_time_s=1.0))
         bus.read()  # a round trip: the emulator has handled the (unanswered) sync write
         assert s1["profile_velocity"] == 1000 and s1["profile_acceleration"] == 300
@@ -103,6 +108,7 @@ def test_goals_are_clamped_to_the_position_limits():
     with Emulator(ids=[1, 2], baud=BAUD, coupled=True) as emu:
         bus = DynamixelBus(emu.port, BAUD)
         bus.open(DeviceSetup(mode="position-stream", position_limits_rad=(-1.0, 2.0)))
+        bus.assume_zero_here()
         bus.enable()
         bus.write(Command("position", np.array([50.0, -50.0])))
         bus.read()
@@ -168,6 +174,7 @@ def test_an_interrupted_transaction_does_not_block_the_port():
     with Emulator(ids=[1, 2], baud=BAUD, coupled=True) as emu:
         bus = DynamixelBus(emu.port, BAUD)
         bus.open(DeviceSetup())
+        bus.assume_zero_here()
         bus.enable()
         bus._port.is_using = True
         assert bus.read().position_rad.shape == (2,)

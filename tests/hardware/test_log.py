@@ -70,8 +70,10 @@ def test_corrupt_or_foreign_files_are_refused(tmp_path):
 def test_a_log_is_never_overwritten(tmp_path):
     p = tmp_path / "e.jsonl"
     _writer(p).close()
-    with pytest.raises(ConfigError, match="cannot be created"):
+    before = p.read_text()
+    with pytest.raises(ConfigError, match="cannot be written: it exists already"):
         _writer(p)
+    assert p.read_text() == before
 
 
 def test_columns_cover_both_motors():
@@ -96,7 +98,18 @@ def _start_emulator():
     return spawn_emulator_process((1, 2), baud=1_000_000, wire_timing=True, coupled=True)
 
 
+def _calibrate(port, log):
+    """``cadel calibrate`` of the emulated arm at its start pose (0 deg); returns the file."""
+    cal = log.with_suffix(".calibration.json")
+    r = subprocess.run([sys.executable, "-m", "cadel.cli.main", "calibrate", "--port", port,
+                        "--elbow-deg", "0", "--yes", "--out", str(cal)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return cal
+
+
 def _start_run(port, log, *extra):
+    cal = _calibrate(port, log)
     args = [
         sys.executable,
         "-m",
@@ -109,9 +122,11 @@ def _start_run(port, log, *extra):
         "--set",
         "trajectory.segments=[{to_deg=30.0, duration_s=8.0}]",
         "--set",
+        f'session.calibration_file="{cal}"',
+        "--set",
         "session.rate_hz=100",
         "--set",
-        "session.safety.overrun_factor=1000",
+        'session.safety.disabled_monitors=["overrun"]',
         *extra,
     ]
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -162,7 +177,7 @@ def test_ctrl_c_stops_in_a_controlled_way(tmp_path):
     log = tmp_path / "interrupted.jsonl"
     run = _start_run(port, log)
     try:
-        _wait_rows(log, 100, run)
+        _wait_rows(log, 200, run)  # past the 0.5 s settle phase, into the cycle
         run.send_signal(signal.SIGINT)
         out, err = run.communicate(timeout=30)
         assert run.returncode == 130, (out, err)
@@ -188,7 +203,7 @@ def test_cadel_report_writes_html_with_the_simulation(tmp_path):
     from cadel.hardware.session import prepare_session
 
     sc = load_scenario(
-        overrides=[SHORT, "session.rate_hz=200", "session.safety.overrun_factor=1000"]
+        overrides=[SHORT, "session.rate_hz=200", 'session.safety.disabled_monitors=["overrun"]']
     )
     plan = prepare_session(sc)
     res = run_session(

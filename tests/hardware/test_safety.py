@@ -77,14 +77,15 @@ CASES = {
     "communication": (lambda emu, plan: emu.drop_responses(8, servo_id=2), (), "torque-off"),
     "overrun": (
         lambda emu, plan: emu.delay_responses(0.08, 1, servo_id=2),
-        ("session.safety.overrun_factor=5",),
+        ("session.safety.overrun_factor=5", "session.safety.disabled_monitors=[]"),
         "torque-off",
     ),
 }
 
 
 def test_every_monitor_has_a_test():
-    assert set(CASES) | {"watchdog"} == set(MONITORS)
+    # watchdog: test_log.py (SIGKILL); torque and start-pose: test_patient_safety.py
+    assert set(CASES) | {"watchdog", "torque", "start-pose"} == set(MONITORS)
 
 
 @pytest.mark.parametrize("monitor", list(CASES))

@@ -122,7 +122,9 @@ def test_homing_moves_an_offset_start_pose_to_the_start(tmp_path):
     out = run_on_emulator(sc, tmp_path / "h.jsonl")
     assert out.result.completed, out.result.reason
     ph = out.log.columns["phase"]
-    assert ph[0] == "home" and "cycle" in set(ph) and ph[-1] == "return"
+    # the start pose is held and checked first (settle), then homed
+    assert ph[0] == "settle" and ph[np.nonzero(ph != "settle")[0][0]] == "home"
+    assert "cycle" in set(ph) and ph[-1] == "return"
     home_end = np.nonzero(ph == "home")[0][-1]
     assert math.degrees(out.log.columns["alpha_rad"][home_end]) == pytest.approx(5.0, abs=1.0)
 
@@ -135,7 +137,7 @@ def test_cadel_run_on_the_emulator_and_log_show(tmp_path):
 
     log = tmp_path / "cli.jsonl"
     r = CliRunner().invoke(cli, ["run", "--set", SHORT, "--set", "session.rate_hz=100",
-                                 "--set", "session.safety.overrun_factor=1000", "--log", str(log)])
+                                 "--set", 'session.safety.disabled_monitors=["overrun"]', "--log", str(log)])
     assert r.exit_code == 0, r.output
     assert "cadel emulator" in r.output and "completed" in r.output and "cycle 1/1" in r.output
     r = CliRunner().invoke(cli, ["log", "show", str(log)])
@@ -144,6 +146,6 @@ def test_cadel_run_on_the_emulator_and_log_show(tmp_path):
     r = CliRunner().invoke(cli, ["run", "--set", SHORT, "--set", "session.rate_hz=100",
                                  "--set", "session.pwm_limit=0.05",
                                  "--set", "session.safety.max_tracking_error_deg=1",
-                                 "--set", "session.safety.overrun_factor=1000",
+                                 "--set", 'session.safety.disabled_monitors=["overrun"]',
                                  "--log", str(tmp_path / "stop.jsonl")])
     assert r.exit_code != 0 and "tracking error" in r.output

@@ -93,8 +93,8 @@ def test_unsafe_motions_are_refused_with_segment_and_value(scenario, override, m
 def test_slackening_motion_is_refused(scenario):
     # a fast extension with a light arm: gravity cannot follow, the cables would go slack
     sc = scenario.with_overrides([
-        "patient.max_speed_deg_s=1000", "patient.max_acceleration_deg_s2=100000",
-        "trajectory.segments[1].duration_s=0.5", "device.cable.pretension_n=2",
+        "patient.max_speed_deg_s=360", "patient.max_acceleration_deg_s2=100000",
+        "trajectory.segments[1].duration_s=0.65", "device.cable.pretension_n=2",
     ])
     with pytest.raises(TrajectoryError, match=r"cable tension of -?\d+\.\d+ N at t = .* a cable would go slack"):
         plan_trajectory(sc)

@@ -22,6 +22,7 @@ _COMMANDS: tuple[tuple[str, str], ...] = (
     ("cadel.cli.design_cmd", "design"),
     ("cadel.cli.simulate_cmd", "simulate"),
     ("cadel.cli.emulate_cmd", "emulate"),
+    ("cadel.cli.calibrate_cmd", "calibrate"),
     ("cadel.cli.run_cmd", "run"),
     ("cadel.cli.log_cmd", "log"),
     ("cadel.cli.report_cmd", "report"),
@@ -63,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         if debug:
             raise
         click.echo(f"error: {err}", err=True)
-        return 2
+        return int(getattr(err, "exit_code", 2))
     except click.exceptions.Abort:
         click.echo("aborted", err=True)
         return 130

@@ -6,12 +6,13 @@ from pathlib import Path
 
 import click
 
-from cadel.cli.common import console
+from cadel.cli.common import console, scenario_options
 from cadel.io import atomic_directory
 
 
 @click.command("report")
 @click.argument("log_file", type=click.Path(dir_okay=False, path_type=Path))
+@scenario_options
 @click.option(
     "--out",
     "out_dir",
@@ -20,20 +21,48 @@ from cadel.io import atomic_directory
     help="Folder of the report (default: next to the log, LOG without .jsonl + '-report').",
 )
 @click.option("--no-simulation", is_flag=True, help="Do not simulate the scenario for the overlay.")
-def report(log_file: Path, out_dir: Path | None, no_simulation: bool) -> None:
+def report(
+    log_file: Path,
+    scenario: Path | None,
+    overrides: tuple[str, ...],
+    out_dir: Path | None,
+    no_simulation: bool,
+) -> None:
     """Write the self-contained HTML report of a session LOG (as ``cadel simulate`` does).
 
     The simulated run of the same scenario (same controller, rate and cycles) is
-    overlaid and its metrics shown beside the measured ones.
+    overlaid and its metrics shown beside the measured ones.  The overlay uses the
+    scenario logged in LOG's header (what ran on the device).  A SCENARIO given (with
+    its --set overrides; --set alone applies to the built-in default) is compared with
+    the logged one: a warning names the keys that differ.  It is used instead only when
+    this version of cadel cannot read the logged scenario.
 
     \b
     Example:
       cadel report cadel-out/sessions/session-20260101T120000.000000Z-pwm.jsonl --out session-report
+      cadel report cadel-out/sessions/session-20260101T120000.000000Z-pwm.jsonl my-patient.toml
     """
+    from cadel.cli.common import load
+    from cadel.cli.log_cmd import print_warnings
+    from cadel.errors import ConfigError
     from cadel.hardware.log import read_log
-    from cadel.report.session import write_session_report
+    from cadel.report.session import read_warnings, resolve_scenario, write_session_report
 
     lg = read_log(log_file)
+    given = load(scenario, overrides) if scenario is not None or overrides else None
+    uses = "the metrics use" if no_simulation else "the simulation overlay uses"
+    sc, sc_warnings = resolve_scenario(lg, given, uses=uses)
+    if sc is None:
+        raise ConfigError(
+            f"{sc_warnings[0]}; give the scenario the session ran with: cadel report LOG SCENARIO"
+        )
+    warnings = read_warnings(lg) + sc_warnings
+    print_warnings(warnings)
     out = out_dir or log_file.with_name(log_file.stem + "-report")
-    atomic_directory(out, lambda tmp: write_session_report(tmp, lg, simulate=not no_simulation))
+    atomic_directory(
+        out,
+        lambda tmp: write_session_report(
+            tmp, lg, simulate=not no_simulation, scenario=sc, warnings=warnings
+        ),
+    )
     console.print(f"report written to {out}/report.html")

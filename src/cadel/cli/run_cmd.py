@@ -8,7 +8,23 @@ from pathlib import Path
 import click
 
 from cadel.cli.common import console, err_console, load, scenario_options
-from cadel.errors import SafetyStop
+from cadel.errors import CadelError, SafetyStop
+
+
+class StopNotConfirmed(CadelError):
+    """A servo did not confirm the stop (exit status 3)."""
+
+    exit_code = 3
+
+
+class SignalStop(CadelError):
+    """The session was stopped by a signal; exit 128 + its number, as a shell expects."""
+
+    def __init__(self, name: str) -> None:
+        import signal
+
+        super().__init__(f"stopped by {name} (controlled stop done)")
+        self.exit_code = 128 + int(getattr(signal, name))
 
 
 @click.command("run")
@@ -45,11 +61,17 @@ def run(
 ) -> None:
     """Run SCENARIO's therapy cycle on the two servos, logged and watched by the safety monitors.
 
-    Checks (or homes) the start pose, runs the cycles in the [session] mode (pwm,
-    position-stream or profile), shows live progress, returns to the start pose and
-    ends with torque off (or hold).  Ctrl-C stops in a controlled way.  Without a port
-    it runs on cadel's emulator (coupled, wire timing), so it works on any machine.
-    A scenario that fails validation never starts the motors.
+    Establishes the start pose from the calibration ('cadel calibrate'), holds and
+    checks it, homes to the motion's start if needed, runs the cycles in the [session]
+    mode (pwm, position-stream or profile), shows live progress, returns to the start
+    pose and ends with a verified torque off (or hold).  Ctrl-C, SIGTERM and SIGHUP stop
+    in a controlled way.  Without a port it runs on cadel's emulator (coupled, wire
+    timing), so it works on any machine.  Every input is checked, and the log opened,
+    before the torque goes on.
+
+    
+    Exit status: 0 completed; 2 a safety stop or a refused start; 3 a servo did not
+    confirm the stop (it names the servo); 130 Ctrl-C; 143 SIGTERM; 129 SIGHUP.
 
     \b
     Example:
@@ -93,7 +115,7 @@ def run(
         with Live(Text("starting"), console=console, refresh_per_second=4, transient=False) as live:
             res = run_session(
                 plan, log_path=log_path, progress=lambda p: live.update(Text(line(p))),
-                on_start=started,
+                on_start=started, handle_signals=True,
             )
     else:  # piped: one line every 2 s
 
@@ -102,18 +124,33 @@ def run(
                 last[0] = p.t_s
                 console.print(line(p), highlight=False, markup=False)
 
-        res = run_session(plan, log_path=log_path, progress=progress, on_start=started)
+        res = run_session(plan, log_path=log_path, progress=progress, on_start=started,
+                          handle_signals=True)
     s = res.summary
+
+    def ms(key: str) -> float:
+        v = s.get(key)
+        return math.nan if v is None else 1e3 * float(v)
+
     style = "green" if res.completed else "bold red"
     console.print(f"[{style}]{res.reason}[/]")
+    stop_style = "" if res.stop.ok else "[bold red]"
     console.print(
-        f"{res.periods} periods, loop median {1e3 * s.get('loop_period_median_s', math.nan):.2f} ms, "
-        f"p99 {1e3 * s.get('loop_period_p99_s', math.nan):.2f} ms, peak elbow error "
-        f"{s.get('max_tracking_error_elbow_deg', math.nan):.2f} deg; motors: {res.stop.behaviour}"
+        f"{res.periods} periods, loop median {ms('loop_period_median_s'):.2f} ms, "
+        f"p99 {ms('loop_period_p99_s'):.2f} ms, peak elbow error "
+        f"{s.get('max_tracking_error_elbow_deg', math.nan):.2f} deg; motors: "
+        f"{stop_style}{res.stop.summary_line()}{'[/]' if stop_style else ''}"
     )
     for m in res.stop.messages:
-        err_console.print(f"[yellow]{m}[/]")
+        err_console.print(f"[{'bold red' if not res.stop.ok else 'yellow'}]{m}[/]")
     console.print(f"log written to {res.log_path}")
+    if not res.stop.ok:
+        raise StopNotConfirmed(
+            f"DANGER: servo {', '.join(map(str, res.stop.failed_ids))} did not confirm the "
+            f"{res.stop.behaviour} ({'; '.join(res.stop.messages)}); cut the servos' power"
+        )
+    if res.signal is not None:
+        raise SignalStop(res.signal)
     if res.interrupted:
         raise click.exceptions.Abort()
     if res.violation is not None:

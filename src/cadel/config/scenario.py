@@ -291,6 +291,8 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
 
 
 def _show(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"  # as written in TOML
     if isinstance(value, float) and math.isfinite(value):
         return repr(value)
     if isinstance(value, str):

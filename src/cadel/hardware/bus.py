@@ -5,10 +5,22 @@ GroupSyncRead and (at most) one GroupSyncWrite per control period for all motors
 
 The feedback block: the SDK's GroupSyncRead drops each status packet's error byte (so
 the alert bit is invisible), and the items a session needs are scattered over
-addresses 70..146.  :meth:`DynamixelBus.open` therefore maps them into Indirect Data
-1..19 (address 224) with the Indirect Address items, and one 19-byte sync read returns
-Realtime Tick, Present PWM, Load, Velocity, Position, Input Voltage, Temperature,
-Hardware Error Status and Bus Watchdog of every servo.
+addresses 64..146.  :meth:`DynamixelBus.open` therefore maps them into Indirect Data
+1..20 (address 224) with the Indirect Address items, and one 20-byte sync read returns
+Torque Enable, Realtime Tick, Present PWM, Load, Velocity, Position, Input Voltage,
+Temperature, Hardware Error Status and Bus Watchdog of every servo (Torque Enable so
+that a servo that drops its torque mid-motion is seen within a period).
+
+Pose: the XL430 re-bases Present Position within one turn whenever Torque Enable or
+the Operating Mode changes, and forgets its turn count at power-off.  The bus reads
+Present Position before and after each such write it makes and keeps the shift
+(:attr:`DynamixelBus.frame_shift_ticks`), so a calibration
+(:mod:`cadel.hardware.calibration`) stays valid across sessions; :meth:`enable` refuses
+to turn the torque on before the zero is established (:meth:`apply_calibration`, or
+:meth:`assume_zero_here` on a bench).
+
+Every serial-port failure (``serial.SerialException`` and other ``OSError`` raised
+inside the SDK, e.g. a USB adapter unplugged) becomes a :class:`~cadel.errors.BusError`.
 
 At open, per servo: PING (model number 1060), Firmware Version (>= 38 for Drive Mode,
 >= 42 for time-based profiles), torque off, a latched hardware error refuses the
@@ -27,19 +39,25 @@ and a warning with the fix is returned when it exceeds 1 ms.
 
 from __future__ import annotations
 
+import math
 import os
+import termios
+import time
+from collections.abc import Callable
+from typing import Any
 from pathlib import Path
 
 import numpy as np
 
 from cadel import units
-from cadel.errors import BusError, ConfigError
+from cadel.errors import BusError, ConfigError, PortLostError
 from cadel.hardware import xl430
 from cadel.hardware.device import Command, DeviceInfo, DeviceSetup, DeviceState, StopReport
 from cadel.hardware.xl430 import DriveModeBit, OperatingMode
 
 #: Items of the feedback block, in the order they are mapped into Indirect Data.
 FEEDBACK_ITEMS: tuple[str, ...] = (
+    "torque_enable",
     "realtime_tick",
     "present_pwm",
     "present_load",
@@ -61,6 +79,11 @@ MIN_FIRMWARE_TIME_PROFILE = 42
 COMM_PORT_BUSY = -1000
 #: Attempts of a configuration write or a stop write before giving up.
 RETRIES = 3
+#: Encoder ticks per output turn (the unit of Present Position re-basing).
+TICKS_PER_TURN = 4096
+#: Time the stop watches the shafts after torque off [s] (a servo that keeps driving
+#: shows it well within this).
+STOP_WATCH_S = 0.1
 
 
 def _feedback_layout() -> tuple[dict[str, tuple[int, int]], int]:
@@ -117,19 +140,29 @@ class DynamixelBus:
         Device path, e.g. ``/dev/ttyUSB0`` or an emulator's ``/dev/pts/N``.
     baud : int
         Baud rate [bit/s] the servos are set to (the SDK's default is 1 M).
+    sleep : callable, optional
+        ``sleep(seconds)`` used while the stop watches the shafts (default
+        ``time.sleep``; the session passes its clock's).
     """
 
-    def __init__(self, port: str, baud: int = 1_000_000) -> None:
+    def __init__(self, port: str, baud: int = 1_000_000, sleep: Callable[[float], None] | None = None) -> None:
         self.port_name = str(port)
         self.baud = int(baud)
         self.n_motors = 0
         self.setup: DeviceSetup | None = None
+        #: Present Position at motor angle 0 per servo, in its present frame; () until established.
         self.zero_ticks: tuple[int, ...] = ()
+        #: Re-basing of each servo's Present Position since open() [tick] (multiples of a turn).
+        self.frame_shift_ticks: list[int] = []
+        #: Called with the new zero_ticks after every re-basing once the zero is established.
+        self.on_rebase: Callable[[tuple[int, ...]], None] | None = None
+        self._sleep = sleep or time.sleep
         self._port = None
         self._ph = None
         self._gsr = None
         self._gsw: dict[str, object] = {}
         self._pwm_limit_counts = units.PWM_FULL_SCALE
+        self._reverse_changed: set[int] = set()
         self.last_error = ""
 
     # ------------------------------------------------------------------ helpers
@@ -137,6 +170,24 @@ class DynamixelBus:
         import dynamixel_sdk
 
         return dynamixel_sdk
+
+    def _call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+        """Call the SDK; a serial-port failure becomes :class:`~cadel.errors.PortLostError`.
+
+        pyserial raises ``SerialException`` (an ``OSError``) from read and write, and
+        ``termios.error`` (EIO, not an ``OSError``) from the SDK's ``clearPort`` when the
+        adapter has gone; after the latter the SDK leaves its port flagged busy.
+        """
+        try:
+            return fn(*args)
+        except (OSError, termios.error) as err:
+            if self._port is not None:
+                self._port.is_using = False
+            self.last_error = str(err) or type(err).__name__
+            raise PortLostError(
+                f"serial port {self.port_name!r} failed during {what} ({type(err).__name__}: "
+                f"{self.last_error}); the bus is lost: check the USB cable and the adapter"
+            ) from err
 
     def _unstick(self, res: int) -> None:
         """Clear the SDK's "port in use" flag left set by an interrupted transaction.
@@ -163,7 +214,7 @@ class DynamixelBus:
         ]
         problem = ""
         for _ in range(retries):
-            res, err = fn(self._port, dxl_id, it.address, raw)
+            res, err = self._call(f"a write of {name}", fn, self._port, dxl_id, it.address, raw)
             self._unstick(res)
             problem = self._result(res, err)
             if not problem:
@@ -180,7 +231,7 @@ class DynamixelBus:
         ]
         problem = ""
         for _ in range(retries):
-            value, res, err = fn(self._port, dxl_id, it.address)
+            value, res, err = self._call(f"a read of {name}", fn, self._port, dxl_id, it.address)
             self._unstick(res)
             problem = self._result(res, err)
             if not problem:
@@ -190,12 +241,39 @@ class DynamixelBus:
             "check power, ID and baud rate"
         )
 
+    def _index(self, dxl_id: int) -> int:
+        return list(self._require_setup().ids).index(dxl_id)
+
+    def _write_rebasing(self, dxl_id: int, name: str, value: int) -> None:
+        """Write Torque Enable or Operating Mode and track the Present Position re-basing.
+
+        The firmware re-bases Present Position within one turn when either changes
+        (``xl430-protocol2.md``, Torque Enable(64)); the shift is read as the difference
+        before/after rounded to whole turns (the shaft moves far less than half a turn
+        in the few ms between the reads).
+        """
+        before = self._read(dxl_id, "present_position")
+        self._write(dxl_id, name, value)
+        after = self._read(dxl_id, "present_position")
+        shift = int(round((after - before) / TICKS_PER_TURN)) * TICKS_PER_TURN
+        if shift:
+            k = self._index(dxl_id)
+            self.frame_shift_ticks[k] += shift
+            if self.zero_ticks:
+                z = list(self.zero_ticks)
+                z[k] += shift
+                self.zero_ticks = tuple(z)
+                if self.on_rebase is not None:
+                    self.on_rebase(self.zero_ticks)
+
     # ------------------------------------------------------------------ Device
     def open(self, setup: DeviceSetup) -> DeviceInfo:
         """Connect and configure every servo for ``setup``; torque stays off."""
         sdk = self._sdk()
         self.setup = setup
         self.n_motors = setup.n_motors
+        self.frame_shift_ticks = [0] * setup.n_motors
+        self.zero_ticks = ()
         port = sdk.PortHandler(self.port_name)
         try:
             ok = port.setBaudRate(self.baud)
@@ -210,7 +288,7 @@ class DynamixelBus:
         models, firmware = [], []
         try:
             for dxl_id in setup.ids:
-                model, res, err = self._ph.ping(self._port, dxl_id)
+                model, res, err = self._call("a ping", self._ph.ping, self._port, dxl_id)
                 if res != 0:
                     raise BusError(
                         f"servo {dxl_id} did not answer a ping at {self.baud} baud "
@@ -244,7 +322,7 @@ class DynamixelBus:
         )
 
     def _configure(self, dxl_id: int, sign: int, setup: DeviceSetup) -> None:
-        self._write(dxl_id, "torque_enable", 0)
+        self._write_rebasing(dxl_id, "torque_enable", 0)
         if self._read(dxl_id, "bus_watchdog") != 0:
             self._write(dxl_id, "bus_watchdog", 0)  # clears a tripped watchdog
         hw = self._read(dxl_id, "hardware_error_status")
@@ -256,10 +334,14 @@ class DynamixelBus:
             )
         self._write(dxl_id, "return_delay_time", 0)
         mode = OperatingMode.PWM if setup.mode == "pwm" else OperatingMode.EXTENDED_POSITION
-        self._write(dxl_id, "operating_mode", int(mode))
+        if self._read(dxl_id, "operating_mode") != int(mode):
+            self._write_rebasing(dxl_id, "operating_mode", int(mode))
         drive = DriveModeBit.REVERSE if sign < 0 else 0
         if setup.mode == "profile":
             drive |= DriveModeBit.TIME_BASED_PROFILE
+        old_drive = self._read(dxl_id, "drive_mode")
+        if (old_drive ^ int(drive)) & DriveModeBit.REVERSE:
+            self._reverse_changed.add(dxl_id)  # Present Position changes sign: frame broken
         self._write(dxl_id, "drive_mode", int(drive))
         self._pwm_limit_counts = int(round(setup.pwm_limit * units.PWM_FULL_SCALE))
         self._write(dxl_id, "pwm_limit", self._pwm_limit_counts)
@@ -299,41 +381,106 @@ class DynamixelBus:
             ),
         }
 
+    # ------------------------------------------------------------- the pose
+    def present_ticks(self) -> tuple[int, ...]:
+        """Present Position of every servo [tick], in its present frame."""
+        s = self._require_setup()
+        return tuple(self._read(i, "present_position") for i in s.ids)
+
+    def homing_offsets(self) -> tuple[int, ...]:
+        """Homing Offset of every servo [tick]."""
+        s = self._require_setup()
+        return tuple(self._read(i, "homing_offset") for i in s.ids)
+
+    def read_tokens(self) -> tuple[int, ...]:
+        """The power token of every servo (:data:`cadel.hardware.calibration.POWER_TOKEN_ITEM`)."""
+        from cadel.hardware.calibration import POWER_TOKEN_ITEM
+
+        s = self._require_setup()
+        return tuple(self._read(i, POWER_TOKEN_ITEM) for i in s.ids)
+
+    def write_tokens(self, tokens: tuple[int, ...]) -> None:
+        """Write a power token into every servo's RAM (torque off)."""
+        from cadel.hardware.calibration import POWER_TOKEN_ITEM
+
+        s = self._require_setup()
+        for dxl_id, tok in zip(s.ids, tokens, strict=True):
+            self._write(dxl_id, POWER_TOKEN_ITEM, int(tok))
+
+    def apply_calibration(self, zero_ticks_at_calibration_frame: tuple[int, ...]) -> tuple[int, ...]:
+        """Establish the zero from a calibration's ``zero_ticks`` (its last recorded frame).
+
+        The re-basings made since :meth:`open` are applied; return the zero in the
+        present frame.  Refused for a servo whose reverse bit :meth:`open` had to change
+        (Present Position changed sign, the frame is lost).
+        """
+        s = self._require_setup()
+        if self._reverse_changed:
+            raise BusError(
+                f"servo {sorted(self._reverse_changed)[0]}'s Drive Mode reverse bit was not as the "
+                "calibration left it (someone changed the mounting), so its Present Position frame "
+                "is lost; run 'cadel calibrate' again"
+            )
+        if len(zero_ticks_at_calibration_frame) != s.n_motors:
+            raise BusError(
+                f"a calibration holds {len(zero_ticks_at_calibration_frame)} zero positions, "
+                f"the bus has {s.n_motors} servos"
+            )
+        self.zero_ticks = tuple(
+            int(z) + sh for z, sh in zip(zero_ticks_at_calibration_frame, self.frame_shift_ticks, strict=True)
+        )
+        return self.zero_ticks
+
+    def frame_is_current(self) -> None:
+        """A calibration was just made on this open bus: its frame is the present one."""
+        self.frame_shift_ticks = [0] * len(self.frame_shift_ticks)
+        self._reverse_changed.clear()
+
+    def assume_zero_here(self) -> tuple[int, ...]:
+        """Take the present pose as motor angle 0 (a bench with no arm; never a session)."""
+        self.zero_ticks = self.present_ticks()
+        return self.zero_ticks
+
     def enable(self) -> None:
-        """Zero position (if not given), a safe goal, torque on, watchdog armed."""
+        """A safe goal, torque on, watchdog armed; the zero must be established first."""
         s = self._require()
-        present = [self._read(i, "present_position") for i in s.ids]
-        self.zero_ticks = tuple(s.zero_ticks) if s.zero_ticks else tuple(present)
+        if not self.zero_ticks:
+            raise BusError(
+                "the motor zero is not established: a session needs a calibration "
+                "(apply_calibration) before the torque goes on"
+            )
+        present = self.present_ticks()
         for dxl_id, pos in zip(s.ids, present, strict=False):
             if s.mode == "pwm":
                 self._write(dxl_id, "goal_pwm", 0)  # a mode change set it to the PWM Limit
             else:
                 self._write(dxl_id, "goal_position", pos)
         for dxl_id in s.ids:
-            self._write(dxl_id, "torque_enable", 1)
-        if not s.zero_ticks:
-            # Present Position is re-based within one turn when the torque changes
-            # (EM-INC x/torque_enable): take the zero again with the torque on
-            self.zero_ticks = tuple(self._read(i, "present_position") for i in s.ids)
-            if s.mode != "pwm":
-                for dxl_id, z in zip(s.ids, self.zero_ticks, strict=False):
-                    self._write(dxl_id, "goal_position", z)
+            self._write_rebasing(dxl_id, "torque_enable", 1)
+        if s.mode != "pwm":  # the goal in the re-based frame
+            for dxl_id in s.ids:
+                self._write(dxl_id, "goal_position", self._read(dxl_id, "present_position"))
         units_wd = max(1, min(127, int(round(s.watchdog_s / xl430.WATCHDOG_S_PER_UNIT))))
         for dxl_id in s.ids:
             self._write(dxl_id, "bus_watchdog", units_wd)
 
-    def _require(self) -> DeviceSetup:
+    def _require_setup(self) -> DeviceSetup:
         if self.setup is None or self._port is None:
             raise BusError(f"bus on {self.port_name!r} is not open; call open() first")
         return self.setup
 
+    def _require(self) -> DeviceSetup:
+        return self._require_setup()
+
     def read(self) -> DeviceState:
         """One sync read of the feedback block of every servo."""
         s = self._require()
-        res = self._gsr.txRxPacket()  # type: ignore[union-attr]
+        if not self.zero_ticks:
+            raise BusError("the motor zero is not established; apply a calibration first")
+        res = self._call("a sync read", self._gsr.txRxPacket)  # type: ignore[union-attr]
         if res == COMM_PORT_BUSY:
             self._unstick(res)
-            res = self._gsr.txRxPacket()  # type: ignore[union-attr]
+            res = self._call("a sync read", self._gsr.txRxPacket)  # type: ignore[union-attr]
         if res != 0:
             self.last_error = self._ph.getTxRxResult(res)
             raise BusError(
@@ -365,6 +512,7 @@ class DynamixelBus:
             hardware_error=np.array(vals["hardware_error_status"], dtype=np.int64),
             watchdog_tripped=np.array(vals["bus_watchdog"], dtype=np.int64) < 0,
             realtime_tick_ms=np.array(vals["realtime_tick"], dtype=np.int64)[:n],
+            torque_enabled=np.array(vals["torque_enable"], dtype=np.int64) == 1,
         )
 
     def _goal_ticks(self, theta_rad: float, k: int) -> int:
@@ -387,9 +535,7 @@ class DynamixelBus:
         gsw.clearParam()  # type: ignore[attr-defined]
         for k, dxl_id in enumerate(s.ids):
             if command.kind == "pwm":
-                counts = int(units.volts_to_pwm(value[k], s.supply_voltage_v))
-                counts = max(-self._pwm_limit_counts, min(self._pwm_limit_counts, counts))
-                data = xl430.encode_value(counts, 2)
+                data = xl430.encode_value(self.pwm_counts(value[k]), 2)
             elif command.kind == "position":
                 data = xl430.encode_value(self._goal_ticks(value[k], k), 4)
             else:
@@ -401,55 +547,135 @@ class DynamixelBus:
                     + xl430.encode_value(self._goal_ticks(value[k], k), 4)
                 )
             gsw.addParam(dxl_id, list(data))  # type: ignore[attr-defined]
-        res = gsw.txPacket()  # type: ignore[attr-defined]
+        res = self._call("a sync write", gsw.txPacket)  # type: ignore[attr-defined]
         if res == COMM_PORT_BUSY:
             self._unstick(res)
-            res = gsw.txPacket()  # type: ignore[attr-defined]
+            res = self._call("a sync write", gsw.txPacket)  # type: ignore[attr-defined]
         if res != 0:
             raise BusError(
                 f"sync write to servos {list(s.ids)} failed ({self._ph.getTxRxResult(res)})"
             )
 
-    def stop(self, hold: bool) -> StopReport:
-        """Torque off, or hold the present position (Extended Position mode, torque on).
+    def pwm_counts(self, voltage_v: float) -> int:
+        """Goal PWM [counts] a voltage command becomes (clamped to the PWM Limit)."""
+        s = self._require_setup()
+        counts = int(units.volts_to_pwm(float(voltage_v), s.supply_voltage_v))
+        return max(-self._pwm_limit_counts, min(self._pwm_limit_counts, counts))
 
-        Every servo is tried even if another fails; the watchdog is disarmed last (with
-        ``hold`` the servo must keep its goal writable after the host leaves).
+    # ------------------------------------------------------------------ the stop
+    def _zero_command(self) -> str:
+        """Goal PWM 0 (pwm) or Goal Position = present (position modes), per servo, confirmed."""
+        s = self._require_setup()
+        problems = []
+        for dxl_id in s.ids:
+            try:
+                if s.mode == "pwm":
+                    self._write(dxl_id, "goal_pwm", 0)
+                else:
+                    self._write(dxl_id, "goal_position", self._read(dxl_id, "present_position"))
+            except BusError as err:
+                problems.append(str(err))
+        return "; ".join(problems)
+
+    def stop(self, hold: bool, max_passive_speed_rad_s: float = math.inf) -> StopReport:
+        """End the motion: a zero command, then torque off (or hold), each one verified.
+
+        1. a zero command first (Goal PWM 0; Goal Position = present in position modes),
+           so a servo that ignores the torque-off does not keep its last command;
+        2. torque off on every servo, retried, and read back; the bus watchdog stays
+           armed until every servo has confirmed it (a servo that did not is still
+           stopped by its watchdog once the host falls silent);
+        3. the shafts are watched for :data:`STOP_WATCH_S`: a servo that confirmed
+           torque-off but moves faster than ``max_passive_speed_rad_s`` (the speed the
+           arm can reach by itself) is reported as still moving.
+
+        With ``hold`` the servos switch to Extended Position mode and hold the present
+        position with the torque on.  Every servo is tried even if another fails.
         """
         s = self._require()
         msgs: list[str] = []
-        torque: list[bool | None] = []
-        for dxl_id in s.ids:
+        torque: list[bool | None] = [None] * s.n_motors
+        problem = self._zero_command()
+        if problem:
+            msgs.append(f"zero command not confirmed: {problem}")
+        for k, dxl_id in enumerate(s.ids):
             try:
-                self._write(dxl_id, "torque_enable", 0)
+                self._write_rebasing(dxl_id, "torque_enable", 0)
                 if hold:
                     if s.mode == "pwm":
-                        self._write(dxl_id, "operating_mode", int(OperatingMode.EXTENDED_POSITION))
+                        self._write_rebasing(dxl_id, "operating_mode", int(OperatingMode.EXTENDED_POSITION))
                     self._write(dxl_id, "bus_watchdog", 0)
                     self._write(dxl_id, "goal_position", self._read(dxl_id, "present_position"))
-                    self._write(dxl_id, "torque_enable", 1)
-                else:
-                    self._write(dxl_id, "bus_watchdog", 0)
-                on = bool(self._read(dxl_id, "torque_enable"))
-                torque.append(on)
-                if hold and not on:
-                    msgs.append(
-                        f"servo {dxl_id} cannot hold: its torque stays off (hardware error latched)"
-                    )
+                    self._write_rebasing(dxl_id, "torque_enable", 1)
+                torque[k] = bool(self._read(dxl_id, "torque_enable"))
             except BusError as err:
-                torque.append(None)
-                msgs.append(str(err) + "; its bus watchdog stops it")
-                try:  # a last unconfirmed attempt: the servo may hear without answering
-                    self._ph.write1ByteTxOnly(
-                        self._port, dxl_id, xl430.ITEMS["torque_enable"].address, 0
-                    )
-                except Exception:  # noqa: BLE001
+                msgs.append(f"servo {dxl_id}: {err}")
+        velocity = self._watch(s, torque, hold)
+        moving = [
+            v is not None and abs(v) > max_passive_speed_rad_s for v in velocity
+        ]
+        confirmed = [
+            (t is True) if hold else (t is False) for t in torque
+        ]
+        for k, dxl_id in enumerate(s.ids):
+            if not confirmed[k]:
+                if torque[k] is None:
+                    msgs.append(f"servo {dxl_id} did not confirm {'hold' if hold else 'torque-off'} (no answer); its bus watchdog stops it")
+                    self._last_resort(dxl_id)
+                elif hold:
+                    msgs.append(f"servo {dxl_id} cannot hold: its torque stays off (hardware error latched)")
+                else:
+                    msgs.append(f"servo {dxl_id} did NOT turn its torque off (Torque Enable still reads 1); its bus watchdog stays armed")
+            if moving[k]:
+                msgs.append(
+                    f"servo {dxl_id} is still moving at {velocity[k]:.2f} rad/s after the stop "
+                    f"(more than the {max_passive_speed_rad_s:.2f} rad/s the arm reaches by itself)"
+                )
+        if not hold and all(confirmed) and not any(moving):
+            for dxl_id in s.ids:  # every servo confirmed: the watchdog may be disarmed
+                try:
+                    self._write(dxl_id, "bus_watchdog", 0)
+                except BusError:
                     pass
-        return StopReport("hold" if hold else "torque-off", tuple(torque), tuple(msgs))
+        behaviour = "hold" if hold else "torque-off"
+        return StopReport(
+            behaviour,
+            tuple(torque),
+            tuple(msgs),
+            confirmed=tuple(c and not m for c, m in zip(confirmed, moving, strict=True)),
+            velocity_rad_s=tuple(velocity),
+            ids=tuple(s.ids),
+            unreachable=tuple(t is None and velocity[k] is None for k, t in enumerate(torque)),
+        )
+
+    def _watch(self, s: DeviceSetup, torque: list[bool | None], hold: bool) -> list[float | None]:
+        """Largest |Present Velocity| of each servo over :data:`STOP_WATCH_S` [rad/s]."""
+        peak: list[float | None] = [None] * s.n_motors
+        for _ in range(3):
+            self._sleep(STOP_WATCH_S / 3)
+            for k, dxl_id in enumerate(s.ids):
+                try:
+                    v = abs(float(units.velocity_units_to_rad_s(self._read(dxl_id, "present_velocity", retries=1))))
+                except BusError:
+                    continue
+                peak[k] = v if peak[k] is None else max(peak[k], v)  # type: ignore[type-var]
+        return peak
+
+    def _last_resort(self, dxl_id: int) -> None:
+        """Unconfirmed torque-off and Goal PWM 0 (the servo may hear without answering)."""
+        for name, value in (("goal_pwm", 0), ("torque_enable", 0)):
+            it = xl430.ITEMS[name]
+            fn = self._ph.write2ByteTxOnly if it.size == 2 else self._ph.write1ByteTxOnly
+            try:
+                fn(self._port, dxl_id, it.address, value)
+            except Exception:  # noqa: BLE001 - the port may be gone
+                pass
 
     def close(self) -> None:
         if self._port is not None:
             try:
                 self._port.closePort()
+            except OSError:
+                pass  # the adapter is gone: nothing left to release
             finally:
                 self._port = None

@@ -116,6 +116,9 @@ class DeviceState:
         The servo's Bus Watchdog reads -1 (it stopped the motor).
     realtime_tick_ms : ndarray of int
         The servo's Realtime Tick [ms] (wraps at 32768).
+    torque_enabled : ndarray of bool or None
+        Torque Enable as read in the same transaction (None where a device cannot
+        read it).
     """
 
     position_rad: FloatArray
@@ -127,6 +130,7 @@ class DeviceState:
     hardware_error: NDArray[np.int64]
     watchdog_tripped: NDArray[np.bool_]
     realtime_tick_ms: NDArray[np.int64]
+    torque_enabled: NDArray[np.bool_] | None = None
 
 
 @dataclass(frozen=True)
@@ -166,11 +170,68 @@ class DeviceInfo:
 
 @dataclass(frozen=True)
 class StopReport:
-    """How the motors ended: ``torque`` per motor (read back where possible)."""
+    """How the motors ended.
+
+    Attributes
+    ----------
+    behaviour : {"torque-off", "hold"}
+        What the stop asked for.
+    torque_on : tuple of bool or None
+        Torque Enable read back per motor (None: no answer).
+    messages : tuple of str
+        Every problem, one sentence each.
+    confirmed : tuple of bool
+        Per motor: the servo confirmed the stop (torque read back as asked) and its
+        shaft is not driven.  Empty: the device does not verify.
+    velocity_rad_s : tuple of float or None
+        Largest shaft speed seen after the stop [rad/s] (None: not read).
+    ids : tuple of int
+        Servo IDs, to name them.
+    unreachable : tuple of bool
+        Per motor: no answer at all (the bus or the servo is gone).  Its armed bus
+        watchdog stops it within ``session.watchdog_s`` of the host's last packet: the
+        documented back-up, not a refusal.
+    """
 
     behaviour: str
     torque_on: tuple[bool | None, ...] = ()
     messages: tuple[str, ...] = field(default_factory=tuple)
+    confirmed: tuple[bool, ...] = ()
+    velocity_rad_s: tuple[float | None, ...] = ()
+    ids: tuple[int, ...] = ()
+    unreachable: tuple[bool, ...] = ()
+
+    def _unreachable(self, k: int) -> bool:
+        return bool(self.unreachable[k]) if k < len(self.unreachable) else False
+
+    @property
+    def ok(self) -> bool:
+        """No motor refused the stop (each confirmed it, or cannot be reached and is
+        stopped by its armed bus watchdog)."""
+        return not self.failed_ids
+
+    @property
+    def failed_ids(self) -> tuple[int, ...]:
+        """IDs of the motors that answered but did not stop (torque still on, or driven)."""
+        return tuple(
+            i for k, (i, c) in enumerate(zip(self.ids, self.confirmed, strict=False))
+            if not c and not self._unreachable(k)
+        )
+
+    @property
+    def unreachable_ids(self) -> tuple[int, ...]:
+        """IDs of the motors that did not answer the stop at all."""
+        return tuple(i for k, i in enumerate(self.ids) if self._unreachable(k))
+
+    def summary_line(self) -> str:
+        """``torque-off`` only when every motor confirmed it; otherwise which did not."""
+        if self.failed_ids:
+            bad = ", ".join(str(i) for i in self.failed_ids)
+            return f"{self.behaviour} NOT confirmed by servo {bad}"
+        if self.unreachable_ids:
+            gone = ", ".join(str(i) for i in self.unreachable_ids)
+            return f"{self.behaviour} unconfirmed for servo {gone} (no answer; stopped by its bus watchdog)"
+        return self.behaviour
 
 
 @runtime_checkable
@@ -183,7 +244,7 @@ class Device(Protocol):
         """Connect, check the servos and configure them for ``setup`` (torque stays off)."""
 
     def enable(self) -> None:
-        """Take the zero position if needed and turn the torque on (arms the watchdog)."""
+        """Turn the torque on with a safe goal (arms the watchdog); the pose must be known."""
 
     def read(self) -> DeviceState:
         """The state of every motor; raise :class:`~cadel.errors.BusError` on a failed transaction."""
@@ -191,8 +252,11 @@ class Device(Protocol):
     def write(self, command: Command) -> None:
         """Send one command to every motor in one transaction."""
 
-    def stop(self, hold: bool) -> StopReport:
-        """End the motion: torque off, or hold the present position (``hold``)."""
+    def stop(self, hold: bool, max_passive_speed_rad_s: float = math.inf) -> StopReport:
+        """End the motion: a zero command, then torque off or hold (``hold``), verified.
+
+        A motor still driven faster than ``max_passive_speed_rad_s`` after the stop is
+        reported as not confirmed."""
 
     def close(self) -> None:
         """Release the port (idempotent)."""
@@ -261,6 +325,7 @@ class SimulatedDevice:
             hardware_error=np.zeros(n, dtype=np.int64),
             watchdog_tripped=np.zeros(n, dtype=bool),
             realtime_tick_ms=np.full(n, int(self._t_ms) % 32768, dtype=np.int64),
+            torque_enabled=np.full(n, self._torque),
         )
 
     def write(self, command: Command) -> None:
@@ -271,10 +336,16 @@ class SimulatedDevice:
         lim = self.model.supply_voltage_v * (self._setup.pwm_limit if self._setup else 1.0)
         self._u = np.clip(np.asarray(command.value, dtype=float), -lim, lim).reshape(1, -1)
 
-    def stop(self, hold: bool) -> StopReport:
+    def stop(self, hold: bool, max_passive_speed_rad_s: float = math.inf) -> StopReport:
         self._u = np.zeros_like(self._u)
         self._torque = bool(hold)
-        return StopReport("hold" if hold else "torque-off", (self._torque,) * self.n_motors)
+        n = self.n_motors
+        return StopReport(
+            "hold" if hold else "torque-off",
+            (self._torque,) * n,
+            confirmed=(True,) * n,
+            ids=tuple(self._setup.ids) if self._setup else tuple(range(1, n + 1)),
+        )
 
     def close(self) -> None:
         self._torque = False

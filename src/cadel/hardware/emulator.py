@@ -24,6 +24,14 @@ the USB latency of a real adapter).
 Baud rate: a pty carries no baud rate, but the host's setting can be read back with
 ``tcgetattr``; a servo whose Baud Rate(8) does not match the host's rate does not hear
 the host (as on a real bus).  If the host's rate cannot be read, every servo hears it.
+
+Fault injection (methods of :class:`Emulator`, callable from any thread): response
+faults (:meth:`~Emulator.drop_responses`, :meth:`~Emulator.delay_responses`,
+:meth:`~Emulator.corrupt_responses`), bus faults (:meth:`~Emulator.silence`,
+:meth:`~Emulator.unplug`), output-stage faults (:meth:`~Emulator.stick_torque`,
+:meth:`~Emulator.lose_torque`, :meth:`~Emulator.reverse_leads`) and servo events
+(:meth:`~Emulator.raise_hardware_error`, :meth:`~Emulator.set_supply_voltage`,
+:meth:`~Emulator.heat`, :meth:`~Emulator.power_cycle`).
 """
 
 from __future__ import annotations
@@ -42,7 +50,7 @@ from dataclasses import dataclass
 from cadel.errors import BusError, ConfigError
 from cadel.hardware import protocol as p
 from cadel.hardware import xl430
-from cadel.hardware.faults import FaultState, corrupt
+from cadel.hardware.faults import FaultState, check_reads_back, corrupt
 from cadel.hardware.physics import PlantPhysics
 from cadel.hardware.protocol import ErrorCode, Instruction
 from cadel.hardware.pty_transport import PtyTransport
@@ -54,6 +62,8 @@ MAX_CATCH_UP_S = 0.25
 #: Default time a servo is deaf after REBOOT [s] (not published; a real XL430 needs
 #: some hundreds of ms, kept short so tests stay fast).
 DEFAULT_REBOOT_TIME_S = 0.1
+#: Longest wait of :meth:`Emulator.unplug` for the emulator thread to release the pty [s].
+UNPLUG_TIMEOUT_S = 5.0
 
 _TERMIOS_BAUDS = {
     getattr(termios, f"B{b}"): b
@@ -170,6 +180,8 @@ class Emulator:
         self._transport: PtyTransport | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._unplugged = False
+        self._released = threading.Event()  # set by the thread once it closed the pty
         self.packets_received = 0
         self.packets_sent = 0
         self.error: BaseException | None = None
@@ -178,7 +190,10 @@ class Emulator:
     # ---------------------------------------------------------------- lifecycle
     @property
     def port(self) -> str:
-        """Device path for the host (``/dev/pts/N``); valid after :meth:`start`."""
+        """Device path for the host (``/dev/pts/N``); valid after :meth:`start`.
+
+        After :meth:`unplug` it is the path the adapter had (which no longer exists).
+        """
         if self._transport is None:
             raise ConfigError("emulator port is not open; call start() or use it as a context manager")
         return self._transport.port
@@ -188,6 +203,8 @@ class Emulator:
         if self._thread is not None:
             return self
         self._transport = PtyTransport()
+        self._unplugged = False
+        self._released.clear()
         self._t0_wall = time.monotonic()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="cadel-xl430-emulator", daemon=True)
@@ -286,12 +303,251 @@ class Emulator:
         with self._lock:
             self.servo(servo_id).temperature_c += float(delta_c)
 
+    def stick_torque(self, servo_id: int, reads_back: str = "on", stuck: bool = True,
+                     obeys_goal_pwm: bool = True) -> None:
+        """Make a servo's torque impossible to turn off (or, with ``stuck=False``, repair it).
+
+        The servo acknowledges a write of Torque Enable(64) = 0 with a status packet
+        without error, but keeps driving its motor:
+
+        * ``reads_back="on"``: the write is not applied; Torque Enable keeps reading 1 and
+          the firmware keeps controlling as before (position, velocity or PWM mode).
+          As the firmware believes torque is on, the Bus Watchdog keeps running and
+          trips as usual (its stop, Goal PWM = 0 and held goals, does stop the motor),
+          and EEPROM stays locked.
+        * ``reads_back="off"``: a lying servo.  The firmware turns torque off (Torque
+          Enable reads 0, Present Position is re-based within one turn, EEPROM unlocks),
+          but the output stage keeps applying its last output.  The firmware believes
+          torque is off, so the Bus Watchdog does not run and cannot stop it.
+
+        In both cases Goal PWM(100) writes are still stored and obeyed: in PWM mode the
+        servo keeps applying the last Goal PWM it had and follows new ones; in the other
+        modes the stuck output never exceeds |Goal PWM|.  Writing Goal PWM = 0 stops the
+        motor: that is the back-up a host must use.  Present PWM reports the duty really
+        applied.  The servo's own error shutdown cannot turn the output off either
+        (Hardware Error Status still latches and the alert bit is still sent).
+
+        The fault is in the hardware: it stays through REBOOT and :meth:`power_cycle`
+        (which start the servo with torque off and end a latched output).
+
+        Parameters
+        ----------
+        servo_id : int
+            ID of the servo.
+        reads_back : {"on", "off"}
+            What Torque Enable reads after the host wrote 0.
+        obeys_goal_pwm : bool
+            False: a welded output stage: the first torque-off attempt freezes the output
+            at its present value, and neither Goal PWM nor the bus watchdog changes it
+            any more (only :meth:`power_cycle`, i.e. cutting the power, ends it).
+        stuck : bool
+            True: inject the fault; False: repair it.  Repairing does not replay an
+            ignored write: a servo that still reads Torque Enable = 1 keeps driving until
+            the host writes 0 again, and a latched output stage lets go at once (the
+            firmware, which believes torque is off, then outputs 0 V).
+
+        Raises
+        ------
+        ConfigError
+            If there is no servo ``servo_id`` or ``reads_back`` is not "on" or "off".
+        """
+        mode = self._reads_back(reads_back)
+        with self._lock:
+            s = self.servo(servo_id)
+            s.stick_torque(mode if stuck else None)
+            s.output.welded = bool(stuck and not obeys_goal_pwm)
+
+    def lose_torque(self, servo_id: int, reads_back: str = "off", lost: bool = True) -> None:
+        """Make a servo's output stage deliver 0 V from now on (or, ``lost=False``, recover).
+
+        Models a brown-out of the motor driver in the middle of a motion: the motor is no
+        longer driven (it is braked by its back-emf, as with torque off) whatever the
+        firmware commands, and Present PWM(124) reads 0, the output really applied.
+
+        * ``reads_back="off"``: the firmware notices and turns torque off: Torque Enable
+          reads 0 (Present Position is re-based within one turn, as on every Torque
+          Enable change), with no Hardware Error bit and no alert.  The Bus Watchdog then
+          stops running.  A host may write Torque Enable = 1 again; it reads 1 but the
+          output stays dead until the fault is removed.
+        * ``reads_back="on"``: a dead output stage the firmware does not see: Torque
+          Enable still reads 1 and Goal PWM keeps its (nonzero) value while Present PWM
+          reads 0 and the motor stops.  The Bus Watchdog keeps running.
+
+        Parameters
+        ----------
+        servo_id : int
+            ID of the servo.
+        reads_back : {"on", "off"}
+            What Torque Enable reads once the output is lost.
+        lost : bool
+            True: inject the fault; False: the output stage works again and follows the
+            firmware at once (with ``"on"`` a servo still at Torque Enable = 1 resumes
+            its motion; with ``"off"`` it stays off until the host enables torque).
+
+        Raises
+        ------
+        ConfigError
+            If there is no servo ``servo_id`` or ``reads_back`` is not "on" or "off".
+        """
+        mode = self._reads_back(reads_back)
+        with self._lock:
+            self.servo(servo_id).lose_torque(mode if lost else None, self._sim_t)
+
+    def reverse_leads(self, servo_id: int, reversed: bool = True) -> None:
+        """Swap (``reversed=True``) or restore the two motor leads of a servo.
+
+        The armature voltage reaching the plant has the opposite sign of the one the
+        firmware commands, so the motor turns the wrong way and the position and
+        velocity loops have positive feedback (they run away).  The firmware does not
+        know: Present PWM still reports its command, while Present Velocity, Present
+        Position and Present Load report the real motion.
+
+        Parameters
+        ----------
+        servo_id : int
+            ID of the servo.
+        reversed : bool
+            True: leads swapped; False: wired correctly.
+
+        Raises
+        ------
+        ConfigError
+            If there is no servo ``servo_id``.
+        """
+        with self._lock:
+            self.servo(servo_id).output.leads_reversed = bool(reversed)
+
+    def power_cycle(self, servo_id: int, off_s: float = 0.0) -> None:
+        """Cut a servo's power for ``off_s`` simulated seconds and restore it.
+
+        As on a real XL430 after power-up: RAM items are back to their defaults (Torque
+        Enable 0, Bus Watchdog 0, gains, goals), EEPROM items are kept, Hardware Error
+        Status and injected errors are cleared, and the multi-turn count is lost:
+        Present Position comes back within one turn (0..4095 of the absolute encoder,
+        plus Homing Offset), with ``Present Position mod 4096`` unchanged, since the
+        encoder angle itself is absolute (ROBOTIS: "the internal turn count will be
+        reset when mode is changed or power is turned off").  The encoder is read
+        when power returns, so a motion while off is accounted for.
+
+        While off (``off_s > 0``) the servo neither hears nor answers the bus and drives
+        0 V (the plant has no open-circuit state); with ``off_s = 0`` it answers at once.
+        The REBOOT instruction does the same, deaf for ``reboot_time_s``.  Injected
+        hardware faults (:meth:`stick_torque`, :meth:`lose_torque`,
+        :meth:`reverse_leads`, :meth:`silence`) stay.
+
+        Parameters
+        ----------
+        servo_id : int
+            ID of the servo.
+        off_s : float
+            Time without power [s], >= 0.
+
+        Raises
+        ------
+        ConfigError
+            If there is no servo ``servo_id`` or ``off_s`` is not a finite number >= 0.
+        """
+        if not (math.isfinite(off_s) and off_s >= 0):
+            raise ConfigError(f"off_s must be a finite number >= 0, got {off_s!r}")
+        with self._lock:
+            self.servo(servo_id).power_cycle(self._sim_t, float(off_s))
+
+    @property
+    def plugged(self) -> bool:
+        """False after :meth:`unplug` (until :meth:`replug`)."""
+        with self._lock:
+            return not self._unplugged
+
+    def unplug(self) -> None:
+        """Pull the USB adapter out: close the pty; the servos keep running.
+
+        The pty's master and the emulator's slave fd are closed, so ``/dev/pts/N``
+        disappears and the host's open port is hung up.  What the host then sees
+        (measured with pyserial 3.5 on Linux):
+
+        * every dynamixel-sdk ``...TxRx``/``...TxOnly`` call and ``GroupSync*``/
+          ``GroupBulk*`` transfer raises ``termios.error: (5, 'Input/output error')``
+          (EIO) from ``PortHandler.clearPort`` -> ``Serial.reset_input_buffer`` ->
+          ``termios.tcflush``, before anything is written; ``termios.error`` is neither
+          an ``OSError`` nor a ``serial.SerialException``.  The SDK leaves
+          ``PortHandler.is_using`` set after that exception, so every later call on the
+          same ``PortHandler`` returns ``COMM_PORT_BUSY`` (-1000) without raising;
+        * plain pyserial ``Serial.read`` raises ``serial.SerialException('device reports
+          readiness to read but returned no data (device disconnected or multiple access
+          on port?)')`` and ``Serial.write`` raises
+          ``serial.SerialException('write failed: [Errno 5] Input/output error')``;
+        * re-opening the path (``openPort``/``setBaudRate``) raises
+          ``serial.SerialException(2, 'could not open port /dev/pts/N: [Errno 2] No such
+          file or directory ...')``; the kernel may later give the number to a new pty.
+
+        The emulator thread keeps simulating: no instruction arrives any more, so every
+        servo's Bus Watchdog trips (if armed and torque is on) as on a real bus whose
+        host vanished.  Status packets not yet sent are lost.  Returns once the thread
+        has closed the pty; does nothing if already unplugged.
+        """
+        with self._lock:
+            if self._unplugged or self._transport is None:  # already out, or never started
+                return
+            self._unplugged = True
+            thread = self._thread
+        deadline = time.monotonic() + UNPLUG_TIMEOUT_S
+        while (thread is not None and thread is not threading.current_thread()
+               and thread.is_alive() and not self._released.is_set()
+               and time.monotonic() < deadline):
+            self._released.wait(0.05)
+        if not self._released.is_set():  # no thread (or a dead one): close it here
+            self._release_transport()
+
+    def replug(self) -> str:
+        """Plug the adapter back in after :meth:`unplug`; return the new port path.
+
+        A new pty is opened (a re-enumerated adapter may get another name, so read
+        :attr:`port` again); the host must open it as after a real replug.  Bus
+        Watchdogs that tripped stay tripped (-1) until the host writes 0.  Does nothing
+        (and returns :attr:`port`) if not unplugged.
+        """
+        with self._lock:
+            if not self._unplugged:
+                return self.port
+            if not self._released.is_set():
+                self._release_transport()
+            self._transport = PtyTransport()
+            self._parser = p.FrameParser(max_gap_s=self._parser.max_gap_s)
+            self._outbox.clear()
+            self._bus_free_wall = 0.0
+            self._released.clear()
+            self._unplugged = False
+            return self._transport.port
+
+    @staticmethod
+    def _reads_back(value: object) -> str:
+        try:
+            return check_reads_back(value)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+
     # --------------------------------------------------------------- the thread
+    def _release_transport(self) -> None:
+        """Close the pty of an unplugged emulator and drop what was in flight."""
+        with self._lock:
+            if self._transport is not None:
+                self._transport.close()
+            self._outbox.clear()
+            self._released.set()
+
     def _run(self) -> None:
-        tr = self._transport
-        assert tr is not None  # set by start()
         try:
             while not self._stop.is_set():
+                with self._lock:
+                    tr = None if self._unplugged else self._transport
+                    if self._unplugged and not self._released.is_set():
+                        self._release_transport()  # closed by this thread: no fd race
+                if tr is None:  # unplugged: the servos run on, nobody talks to them
+                    self._advance(time.monotonic(), budget_s=0.002)
+                    with self._lock:
+                        next_tick_w = self._t0_wall + self._sim_t + CONTROL_PERIOD_S
+                    self._stop.wait(max(0.0, min(next_tick_w - time.monotonic(), 0.05)))
+                    continue
                 if tr.wait_readable(0):
                     self._receive(tr.read())
                 self._flush(tr)

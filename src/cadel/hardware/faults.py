@@ -2,7 +2,10 @@
 
 Response faults act on the next status packets the emulator would send (optionally only
 those of one servo); servo faults (silence, hardware errors, heat, supply sag) are
-methods of :class:`cadel.hardware.emulator.Emulator` that use this state.
+methods of :class:`cadel.hardware.emulator.Emulator` that use this state.  Faults of a
+servo's output stage (torque stuck on, torque lost, swapped motor leads) are kept per
+servo in :class:`OutputFaults` (``EmulatedServo.output``), because they change what the
+servo's firmware and H-bridge do, not what the bus carries.
 """
 
 from __future__ import annotations
@@ -59,6 +62,56 @@ class FaultState:
         """Number of response faults still to apply."""
         with self._lock:
             return sum(f.remaining for f in self._pending)
+
+
+#: Accepted values of ``reads_back`` for the torque faults.
+READS_BACK = ("on", "off")
+
+
+def check_reads_back(value: object) -> str:
+    """``value`` if it is ``"on"`` or ``"off"``; else :class:`ValueError`."""
+    if value not in READS_BACK:
+        raise ValueError(f"reads_back must be 'on' or 'off', got {value!r}")
+    return str(value)
+
+
+@dataclass
+class OutputFaults:
+    """Faults of one servo's output stage (motor driver and motor leads).
+
+    They are hardware faults: they survive REBOOT, FACTORY RESET and a power cycle and
+    stay until the :class:`~cadel.hardware.emulator.Emulator` method that injected them
+    undoes them.  Not thread-safe by itself: the emulator changes it under its lock.
+
+    Attributes
+    ----------
+    torque_stuck : {"on", "off"} or None
+        Torque cannot be turned off (``Emulator.stick_torque``).  ``"on"``: a write of
+        Torque Enable = 0 is acknowledged but not applied.  ``"off"``: the firmware turns
+        torque off, but the output stage keeps applying its last output
+        (:attr:`latched_pwm`).
+    torque_lost : {"on", "off"} or None
+        The output stage delivers 0 V (``Emulator.lose_torque``); the value is what
+        Torque Enable read back when the fault struck.
+    leads_reversed : bool
+        Motor leads swapped: the armature sees the opposite of the commanded voltage.
+    latched_pwm : float or None
+        Output [PWM counts] a stuck-``"off"`` stage keeps applying while the firmware
+        believes torque is off; None while the output follows the firmware.
+    welded : bool
+        With ``torque_stuck``: the first torque-off attempt freezes the output stage at
+        its present output (a welded H-bridge, a hung driver): from then on nothing the
+        host writes (Goal PWM, watchdog) changes it; only a power cycle ends it.
+    welded_pwm : float or None
+        The frozen output [PWM counts] once a welded stage has frozen.
+    """
+
+    torque_stuck: str | None = None
+    torque_lost: str | None = None
+    leads_reversed: bool = False
+    latched_pwm: float | None = None
+    welded: bool = False
+    welded_pwm: float | None = None
 
 
 def corrupt(packet: bytes) -> bytes:

@@ -10,21 +10,29 @@ Layout of a log file (one JSON value per line):
    ``"phase"``, ``"interrupt"``), and a final ``{"event": "end", "reason": ...,
    "summary": {...}}``.
 
-:class:`LogWriter` buffers rows and writes them to the file every ``flush_s`` (0.1 s)
-with a flush to the operating system, and calls ``fsync`` every ``fsync_s`` (0.5 s) from
-a background thread, so the control loop never waits for the disk.  A killed process
-loses nothing the OS has (every row older than 0.1 s); a power loss loses at most the
-last ``fsync_s``.  :func:`read_log` accepts a torn last line.
+:class:`LogWriter` hands every row to the operating system as it is written (one
+``write`` per control period, a few microseconds; ``flush_s`` > 0 batches them), and
+calls ``fsync`` every ``fsync_s`` (0.5 s) from a background thread, so the control loop
+never waits for the disk.  A killed process (SIGKILL) loses no row; a power loss loses
+at most the last ``fsync_s``.  :func:`read_log` accepts a torn last line, and counts (and skips)
+rows of the wrong width or with values of the wrong type instead of failing.
+
+Every line goes through :func:`json_safe` first, the one encoder of cadel's JSON output:
+NaN and infinities become ``null`` at any depth, numpy values plain numbers and lists.
+:func:`check_log_path` tells before a session starts whether its log can be written.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -62,15 +70,114 @@ def log_columns(n_motors: int) -> tuple[str, ...]:
     return tuple(cols)
 
 
-def _clean(v: Any) -> Any:
-    if isinstance(v, (float, np.floating)):
-        f = float(v)
+def json_safe(obj: Any) -> Any:
+    """``obj`` as plain JSON data that ``json.dumps(..., allow_nan=False)`` always accepts.
+
+    Applied recursively, through dicts (any mapping), lists, tuples, sets and arrays:
+
+    * ``float`` and numpy floating values stay numbers; NaN, ``inf`` and ``-inf`` become
+      ``None`` (JSON ``null``; :func:`read_log` reads ``null`` in a row back as NaN);
+    * numpy integers and booleans become ``int`` and ``bool``; other numpy scalars their
+      ``.item()``; numpy arrays (nested) lists;
+    * an :class:`~enum.Enum` becomes its ``.value``; a path (``os.PathLike``) its string;
+    * a dataclass instance becomes a dict of its fields;
+    * tuples and sets become lists; mapping keys become strings (non-string keys are
+      encoded as JSON text, e.g. ``1`` -> ``"1"``);
+    * ``None``, ``bool``, ``int`` and ``str`` are kept (subclasses become the plain type);
+      anything else becomes ``str(obj)``, so that a log line is never lost to an
+      unexpected type.
+    """
+    t = type(obj)  # fast path of the rows' plain values
+    if t is float or t is np.float64:
+        return float(obj) if math.isfinite(obj) else None
+    if t is str or t is int or t is bool or obj is None:
+        return obj
+    if t is list:
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, Enum):
+        return json_safe(obj.value)
+    if isinstance(obj, str):
+        return str(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
         return f if math.isfinite(f) else None
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, (np.bool_,)):
-        return bool(v)
-    return v
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Mapping):
+        return {_json_key(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (set, frozenset)):
+        items = [json_safe(v) for v in obj]
+        try:
+            return sorted(items)
+        except TypeError:
+            return items
+    if isinstance(obj, np.generic):
+        return json_safe(obj.item())
+    if isinstance(obj, os.PathLike):
+        return str(os.fspath(obj))
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: json_safe(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    return str(obj)
+
+
+def _json_key(k: Any) -> str:
+    v = json_safe(k)
+    return v if isinstance(v, str) else json.dumps(v)
+
+
+def dumps(obj: Any, **kw: Any) -> str:
+    """``json.dumps`` of :func:`json_safe` of ``obj`` (strict JSON: no NaN tokens)."""
+    return json.dumps(json_safe(obj), allow_nan=False, **kw)
+
+
+def check_log_path(path: str | Path) -> Path:
+    """Check that a new session log can be written at ``path``, without creating it.
+
+    Creates the parent folder if needed (the only thing it writes).  A session calls it
+    before it turns any torque on, so that a bad ``--log`` is refused before anything moves.
+
+    Returns
+    -------
+    Path
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises
+    ------
+    ConfigError
+        ``log file PATH cannot be written: REASON`` when the path is a folder, exists
+        already (a session log is never overwritten), or its folder cannot be created or
+        is not writable.
+    """
+    p = Path(path)
+    reason = _log_path_problem(p)
+    if reason is not None:
+        raise ConfigError(f"log file {p} cannot be written: {reason}")
+    return p
+
+
+def _log_path_problem(p: Path) -> str | None:
+    if p.is_dir():
+        return "it is a folder"
+    if os.path.lexists(p):
+        return "it exists already, and a session log is never overwritten"
+    parent = p.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        return f"its folder {parent} is a file"
+    except OSError as err:
+        return f"its folder {parent} cannot be created ({err.strerror or err})"
+    if not parent.is_dir():
+        return f"its folder {parent} is not a folder"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"its folder {parent} is not writable"
+    return None
 
 
 class LogWriter:
@@ -79,24 +186,24 @@ class LogWriter:
     Parameters
     ----------
     path : str or Path
-        The log file (created; its folder too).
+        The log file (created; its folder too).  An existing file is never overwritten:
+        the same :class:`~cadel.errors.ConfigError` as :func:`check_log_path` is raised.
     header : dict
         Written as the first line; must hold ``columns``.
     flush_s, fsync_s : float
-        Flush and fsync intervals [s].
+        Flush and fsync intervals [s] (flush 0: every row reaches the OS at once).
     """
 
     def __init__(
-        self, path: str | Path, header: dict[str, Any], flush_s: float = 0.1, fsync_s: float = 0.5
+        self, path: str | Path, header: dict[str, Any], flush_s: float = 0.0, fsync_s: float = 0.5
     ) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = check_log_path(path)
         try:
+            # "x": a file created since the check is still never overwritten
             self._fh = open(self.path, "x", encoding="utf-8")  # noqa: SIM115 - closed in close()
         except OSError as err:
-            raise ConfigError(
-                f"session log {str(self.path)!r} cannot be created: {err.strerror}"
-            ) from err
+            reason = _log_path_problem(self.path) or str(err.strerror or err)
+            raise ConfigError(f"log file {self.path} cannot be written: {reason}") from err
         self.columns = tuple(header["columns"])
         self._buf: list[str] = []
         self._flush_s, self._fsync_s = flush_s, fsync_s
@@ -110,20 +217,24 @@ class LogWriter:
         self._syncer.start()
 
     def _write_line(self, obj: Any) -> None:
-        self._buf.append(json.dumps(obj, allow_nan=False, separators=(",", ":")))
+        self._buf.append(dumps(obj, separators=(",", ":")))
 
     def row(self, values: list[Any]) -> None:
         """Add one period's row (in the order of ``columns``)."""
         if len(values) != len(self.columns):
             raise ConfigError(f"log row must have {len(self.columns)} values, got {len(values)}")
-        self._write_line([_clean(v) for v in values])
+        self._write_line(values)
         self.rows_written += 1
         if time.monotonic() - self._last_flush >= self._flush_s:
             self.flush()
 
     def event(self, name: str, **data: Any) -> None:
-        """Add an event object and flush it at once (events are rare and important)."""
-        self._write_line({"event": name, **{k: _clean(v) for k, v in data.items()}})
+        """Add an event object and flush it at once (events are rare and important).
+
+        ``data`` may nest dicts, lists and numpy values; NaN and infinities at any depth
+        are written as ``null`` (see :func:`json_safe`).
+        """
+        self._write_line({"event": name, **data})
         self.flush()
 
     def flush(self, sync: bool = False) -> None:
@@ -184,7 +295,14 @@ class SessionLog:
     complete : bool
         True if the log ends with its ``"end"`` event (False after a crash or a kill).
     torn_line : bool
-        True if the last line was cut off (and skipped).
+        True if the last line was cut off (and skipped): a crash mid-write.
+    bad_rows : int
+        How many lines were skipped because they are not a valid row: an array with the
+        wrong number of values or a value of the wrong type (``phase`` must be a string,
+        every other column a number, a boolean or ``null``), or a JSON value that is
+        neither a row nor an event object.  A torn last line is not counted here.
+    first_bad_line : int or None
+        The line number (1-based, in the file) of the first such line; None without any.
     """
 
     path: Path
@@ -193,6 +311,8 @@ class SessionLog:
     events: list[dict[str, Any]] = field(default_factory=list)
     complete: bool = False
     torn_line: bool = False
+    bad_rows: int = 0
+    first_bad_line: int | None = None
 
     @property
     def n_rows(self) -> int:
@@ -219,24 +339,34 @@ class SessionLog:
 def read_log(path: str | Path) -> SessionLog:
     """Read a session log; a torn last line (a crash mid-write) is skipped.
 
+    Rows of the wrong width or with values of the wrong type are skipped too, counted
+    in :attr:`SessionLog.bad_rows` (with :attr:`SessionLog.first_bad_line`), and the
+    reading goes on.
+
     Raises
     ------
     ConfigError
-        If the file is missing, is not a cadel session log, or is corrupt before its last line.
+        If the file is missing, is not a cadel session log, or is not JSON before its
+        last line.
     """
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError as err:
         raise ConfigError(f"session log {str(p)!r} does not exist") from err
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{str(p)!r} is not a cadel session log (not UTF-8 text)") from err
     except OSError as err:
         raise ConfigError(f"session log {str(p)!r} cannot be read: {err.strerror}") from err
-    lines = [ln for ln in text.split("\n") if ln.strip()]
+    lines = [(n, ln) for n, ln in enumerate(text.split("\n"), start=1) if ln.strip()]
     torn = False
     header: dict[str, Any] | None = None
+    names: list[str] = []
+    phase_col = -1
     rows: list[list[Any]] = []
     events: list[dict[str, Any]] = []
-    for i, line in enumerate(lines):
+    bad, first_bad = 0, None
+    for i, (lineno, line) in enumerate(lines):
         try:
             obj = json.loads(line)
         except json.JSONDecodeError as err:
@@ -244,27 +374,45 @@ def read_log(path: str | Path) -> SessionLog:
                 torn = True
                 break
             raise ConfigError(
-                f"session log {str(p)!r} is corrupt at line {i + 1}: {err.msg}"
+                f"session log {str(p)!r} is corrupt at line {lineno}: {err.msg}"
             ) from err
         if header is None:
             if not (isinstance(obj, dict) and obj.get("format") == FORMAT):
                 raise ConfigError(f"{str(p)!r} is not a cadel session log (no {FORMAT!r} header)")
-            header = obj
-        elif isinstance(obj, list):
+            cols_h = obj.get("columns")
+            names_ok = isinstance(cols_h, list) and all(isinstance(c, str) for c in cols_h)
+            if not (names_ok and cols_h):
+                raise ConfigError(f"session log {str(p)!r} has no list of columns in its header")
+            header, names = obj, cols_h
+            phase_col = names.index("phase") if "phase" in names else -1
+        elif isinstance(obj, list) and _valid_row(obj, len(names), phase_col):
             rows.append(obj)
-        else:
+        elif isinstance(obj, dict):
             events.append(obj)
+        else:
+            bad += 1
+            first_bad = lineno if first_bad is None else first_bad
     if header is None:
         raise ConfigError(f"session log {str(p)!r} is empty")
-    names = header["columns"]
-    width = len(names)
-    rows = [r for r in rows if len(r) == width]
     cols: dict[str, NDArray[Any]] = {}
     for j, name in enumerate(names):
         vals = [r[j] for r in rows]
-        if name == "phase":
-            cols[name] = np.array([str(v) for v in vals], dtype=object)
+        if j == phase_col:
+            cols[name] = np.array(vals, dtype=object)
         else:
             cols[name] = np.array([math.nan if v is None else float(v) for v in vals], dtype=float)
     complete = any(e.get("event") == "end" for e in events)
-    return SessionLog(p, header, cols, events, complete, torn)
+    return SessionLog(p, header, cols, events, complete, torn, bad, first_bad)
+
+
+def _valid_row(row: list[Any], width: int, phase_col: int) -> bool:
+    """A row of ``width`` values: ``phase`` a string, the others numbers, booleans or null."""
+    if len(row) != width:
+        return False
+    for j, v in enumerate(row):
+        if j == phase_col:
+            if not isinstance(v, str):
+                return False
+        elif not (v is None or type(v) in (float, int, bool)):
+            return False
+    return True

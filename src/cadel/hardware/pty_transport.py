@@ -4,6 +4,11 @@ Facts from the fact sheet section 5 [tested there]: a new pty starts with ECHO o
 it is put in raw mode at once; the emulator keeps a slave fd open, because ``read`` on
 the master fails with EIO whenever no slave fd is open, and the SDK closes and reopens
 the port on every ``setBaudRate``.  A pty ignores the baud rate.
+
+Closing the master (:meth:`PtyTransport.close`) is what unplugging a USB adapter looks
+like to the host: ``/dev/pts/N`` disappears and the host's open fd is hung up (reads
+return end-of-file, writes and ``tcflush`` fail with EIO); see
+:meth:`cadel.hardware.emulator.Emulator.unplug`.
 """
 
 from __future__ import annotations
@@ -35,6 +40,11 @@ class PtyTransport:
             raise BusError(f"could not open a pseudo-terminal for the emulator: {err}") from err
         os.set_blocking(self._master, False)
         self._closed = False
+
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+        return self._closed
 
     def fileno(self) -> int:
         """The master fd (for ``select``)."""

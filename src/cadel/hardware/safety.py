@@ -6,6 +6,11 @@ limits).  The checks, in the order they are evaluated (the first that fails is t
 
 1. communication failure: ``max_failed_transactions`` consecutive failed transactions;
 2. a hardware error bit (which also sets the alert), then a tripped bus watchdog;
+   then a servo that stopped obeying (``torque``): Torque Enable reads 0 while the
+   session drives it, or, in pwm mode, its Present PWM matches neither of the last
+   two commanded Goal PWMs for :data:`DISOBEY_PERIODS` periods in a row (a dead
+   output stage, a servo that dropped its torque; the cables keep the two shafts
+   together, so the disagreement monitor cannot see it);
 3. input voltage outside ``[min_input_voltage_v, max_input_voltage_v]``;
 4. temperature above ``max_temperature_c``;
 5. motor disagreement: ``|theta_1 - theta_2|`` above ``max_motor_disagreement_deg``;
@@ -18,7 +23,11 @@ limits).  The checks, in the order they are evaluated (the first that fails is t
    (periods that follow a failed transaction are left to check 1: the SDK's own
    timeout is part of them).
 
-The monitor is pure (no I/O): the session decides how to stop.
+The monitor is pure (no I/O): the session decides how to stop.  A monitor named in
+``session.safety.disabled_monitors`` is skipped (the schema allows only the ones that
+do not protect the patient directly; the session logs and prints the list at start).
+The start-pose checks of the session (``start-pose``) live in
+:func:`cadel.hardware.session` (they need the settle phase), but share the name list.
 """
 
 from __future__ import annotations
@@ -27,16 +36,20 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from cadel.errors import GeometryError
 from cadel.hardware.device import DeviceState
 from cadel.hardware.xl430 import HardwareErrorBit
+
+FloatArray = NDArray[np.float64]
 
 #: Machine-readable names of the monitors (the ``monitor`` field of a stop in the log).
 MONITORS: tuple[str, ...] = (
     "communication",
     "hardware-error",
     "watchdog",
+    "torque",
     "input-voltage",
     "temperature",
     "disagreement",
@@ -44,7 +57,18 @@ MONITORS: tuple[str, ...] = (
     "speed",
     "tracking-error",
     "overrun",
+    "start-pose",
 )
+#: Periods in a row a servo's Present PWM may disagree with the command before it
+#: counts as not obeying (one period of tolerance for a read that precedes the tick
+#: which applies the last write is already in the "last two commands" rule).
+DISOBEY_PERIODS = 2
+#: An elbow-speed limit may be at most this multiple of the motors' no-load reach.
+SPEED_LIMIT_REACH_FACTOR = 10.0
+#: Allowed |Present PWM - commanded PWM| [fraction of full duty]: 2 counts of
+#: quantisation plus 5 % of the command.
+DISOBEY_ABS_DUTY = 2.0 / 885.0
+DISOBEY_REL = 0.05
 
 
 @dataclass(frozen=True)
@@ -79,6 +103,7 @@ class SafetyLimits:
     max_temperature_c: float
     max_failed_transactions: int
     max_period_s: float
+    disabled: frozenset[str] = frozenset()
 
     @classmethod
     def from_scenario(cls, scenario, model, dt_s: float) -> SafetyLimits:  # noqa: ANN001
@@ -86,15 +111,33 @@ class SafetyLimits:
         s = scenario.session.safety
         lo, hi = model.range_of_motion_rad
         m = math.radians(s.range_margin_deg)
+        max_speed = s.speed_limit_factor * model.max_speed_rad_s
+        # an elbow-speed limit far above what the device can do disables the monitor:
+        # bound it by 10x the no-load speed through the smallest cable Jacobian over the
+        # range (the monitor must also catch what the motors cannot do: an arm pushed by
+        # the patient through the gearbox, or falling after a cable broke)
+        alphas = np.linspace(lo - m, hi + m, 241)
+        _, J, _, _ = model.geometry.motor_angle_derivatives(alphas)
+        reach = model.motor.no_load_speed_rad_s(model.supply_voltage_v) / float(np.min(np.abs(J)))
+        if max_speed > SPEED_LIMIT_REACH_FACTOR * reach:
+            from cadel.errors import ConfigError
+
+            raise ConfigError(
+                f"the elbow-speed limit patient.max_speed_deg_s x session.safety.speed_limit_factor "
+                f"= {math.degrees(max_speed):.0f} deg/s is above {SPEED_LIMIT_REACH_FACTOR:g} x the "
+                f"{math.degrees(reach):.0f} deg/s the motors can reach at no load, so the speed "
+                "monitor would never fire; lower it"
+            )
         return cls(
             range_rad=(lo - m, hi + m),
-            max_elbow_speed_rad_s=s.speed_limit_factor * model.max_speed_rad_s,
+            max_elbow_speed_rad_s=max_speed,
             max_tracking_error_rad=math.radians(s.max_tracking_error_deg),
             max_disagreement_rad=math.radians(s.max_motor_disagreement_deg),
             input_voltage_v=(s.min_input_voltage_v, s.max_input_voltage_v),
             max_temperature_c=s.max_temperature_c,
             max_failed_transactions=s.max_failed_transactions,
             max_period_s=s.overrun_factor * dt_s,
+            disabled=frozenset(getattr(s, "disabled_monitors", ()) or ()),
         )
 
 
@@ -129,12 +172,32 @@ class SafetyMonitor:
         self.ids = tuple(ids)
         self.failed_in_a_row = 0
         self._last_failed = False
+        self._commands: list[FloatArray] = []  # the last two commanded duties (pwm)
+        self._disobey = np.zeros(len(self.ids), dtype=np.int64)
+        self.driving = False  # the session expects the torque on
 
-    def transaction_failed(self, message: str) -> Violation | None:
-        """Count a failed transaction; a violation once the limit is reached."""
+    def commanded_duty(self, duty: FloatArray | None) -> None:
+        """Record the duty cycle sent this period (pwm mode; None: no PWM command)."""
+        if duty is None:
+            self._commands.clear()
+            self._disobey[:] = 0
+            return
+        self._commands.append(np.asarray(duty, dtype=float).copy())
+        del self._commands[:-2]
+
+    def _on(self, name: str) -> bool:
+        return name not in self.limits.disabled
+
+    def transaction_failed(self, message: str, port_lost: bool = False) -> Violation | None:
+        """Count a failed transaction; a violation once the limit is reached.
+
+        ``port_lost``: the serial port itself failed (no retry can help): a violation at once.
+        """
         self.failed_in_a_row += 1
         self._last_failed = True
         n = self.limits.max_failed_transactions
+        if port_lost:
+            return Violation("communication", f"communication lost: {message}")
         if self.failed_in_a_row >= n:
             return Violation(
                 "communication",
@@ -170,21 +233,26 @@ class SafetyMonitor:
                 return Violation(
                     "watchdog", f"servo {self.ids[k]} bus watchdog tripped (the host fell silent)"
                 )
+        v_torque = self._check_torque(state)
+        if v_torque is not None:
+            return v_torque
         vlo, vhi = lim.input_voltage_v
         for k, v in enumerate(state.input_voltage_v):
+            if not self._on("input-voltage"):
+                break
             if not vlo <= v <= vhi:
                 return Violation(
                     "input-voltage",
                     f"servo {self.ids[k]} input voltage {v:.1f} V is outside [{vlo:g}, {vhi:g}] V",
                 )
         for k, t in enumerate(state.temperature_c):
-            if t > lim.max_temperature_c:
+            if t > lim.max_temperature_c and self._on("temperature"):
                 return Violation(
                     "temperature",
                     f"servo {self.ids[k]} temperature {t:.0f} degC is above {lim.max_temperature_c:g} degC",
                 )
         pos = state.position_rad
-        if len(pos) > 1:
+        if len(pos) > 1 and self._on("disagreement"):
             diff = float(np.max(pos) - np.min(pos))
             if diff > lim.max_disagreement_rad:
                 return Violation(
@@ -202,23 +270,54 @@ class SafetyMonitor:
             )
         _, J, _, _ = self.geometry.motor_angle_derivatives(alpha)
         speed = abs(float(np.mean(state.velocity_rad_s)) / float(J))
-        if speed > lim.max_elbow_speed_rad_s:
+        if speed > lim.max_elbow_speed_rad_s and self._on("speed"):
             return Violation(
                 "speed",
                 f"elbow speed {math.degrees(speed):.1f} deg/s is above the limit "
                 f"{math.degrees(lim.max_elbow_speed_rad_s):.1f} deg/s",
             )
         err = abs(alpha_ref - alpha)
-        if err > lim.max_tracking_error_rad:
+        if err > lim.max_tracking_error_rad and self._on("tracking-error"):
             return Violation(
                 "tracking-error",
                 f"elbow tracking error {math.degrees(err):.2f} deg is above "
                 f"{math.degrees(lim.max_tracking_error_rad):g} deg",
             )
-        if period_s > lim.max_period_s and not after_failure:
+        if period_s > lim.max_period_s and not after_failure and self._on("overrun"):
             return Violation(
                 "overrun",
                 f"control-loop overrun: a period of {1e3 * period_s:.1f} ms exceeds "
                 f"{1e3 * lim.max_period_s:.1f} ms",
             )
+        return None
+
+    def _check_torque(self, state: DeviceState) -> Violation | None:
+        """A servo that stopped obeying: torque dropped, or Present PWM off the command."""
+        if not self.driving:
+            return None
+        te = state.torque_enabled
+        if te is not None:
+            for k, on in enumerate(te):
+                if not on:
+                    return Violation(
+                        "torque",
+                        f"servo {self.ids[k]} dropped its torque mid-motion (Torque Enable reads 0, "
+                        "no hardware error): it no longer drives its cable",
+                    )
+        if not self._commands:
+            return None
+        duty = np.asarray(state.pwm_duty, dtype=float)
+        ok = np.zeros(len(duty), dtype=bool)
+        for c in self._commands:
+            ok |= np.abs(duty - c) <= DISOBEY_ABS_DUTY + DISOBEY_REL * np.abs(c)
+        self._disobey = np.where(ok, 0, self._disobey + 1)
+        for k in range(len(duty)):
+            if self._disobey[k] >= DISOBEY_PERIODS:
+                want = self._commands[-1][k]
+                return Violation(
+                    "torque",
+                    f"servo {self.ids[k]} does not obey: Present PWM {100 * duty[k]:.1f} % of duty "
+                    f"against {100 * want:.1f} % commanded for {int(self._disobey[k])} periods "
+                    "(a dead output stage or a lost torque)",
+                )
         return None

@@ -36,6 +36,15 @@ Assumptions where the e-manual is silent (fact sheet "Items I could not verify")
 * Errors latch in Hardware Error Status whatever the Shutdown mask; only masked ones
   turn the torque off.  The alert bit is set while any bit is latched.  Only a reboot
   clears them.
+* REBOOT is a power cycle for the encoder: the multi-turn count is lost and Present
+  Position comes back within one turn (ROBOTIS: "the internal turn count will be reset
+  when mode is changed or power is turned off"); the encoder angle itself is absolute
+  and continuous.  A servo that is off or restarting drives its armature at 0 V.
+* Output stage: the firmware's limited PWM goes through :meth:`EmulatedServo._output_stage`,
+  where injected hardware faults (:class:`cadel.hardware.faults.OutputFaults`: torque
+  stuck on, torque lost, swapped leads) act.  Present PWM reports the duty the output
+  stage really applies (0 when it is dead, the latched duty when it is stuck); swapped
+  leads are outside the servo, so Present PWM does not see them.
 """
 
 from __future__ import annotations
@@ -45,6 +54,7 @@ from dataclasses import dataclass, field
 
 from cadel.hardware import profile as prof
 from cadel.hardware import xl430
+from cadel.hardware.faults import OutputFaults
 from cadel.hardware.protocol import ALERT_BIT, ErrorCode
 from cadel.hardware.xl430 import HardwareErrorBit, MovingStatusBit, OperatingMode
 from cadel import units
@@ -108,6 +118,9 @@ class _Firmware:
     turn_offset_ticks: float = 0.0
     registered: tuple[int, bytes] | None = None
     rebooting_until_s: float = -1.0
+    #: simulated time at which a restarting servo reads its absolute encoder again
+    #: (the turn count is folded then); None: running
+    power_up_s: float | None = None
 
 
 class EmulatedServo:
@@ -141,6 +154,8 @@ class EmulatedServo:
         self.fw = _Firmware()
         self.injected_errors = 0
         self.pwm_out = 0.0
+        #: injected hardware faults of the output stage (kept across reboots)
+        self.output = OutputFaults()
         self._initial = (dxl_id, baud_code)
         self._encoder_zero_rad = 0.0
         self._load_defaults(keep_id=False, keep_baud=False)
@@ -305,10 +320,19 @@ class EmulatedServo:
     def _on_written(self, name: str, old: int, now_s: float) -> None:
         new = self[name]
         if name == "torque_enable":
+            if old and not new and self.output.welded and self.output.torque_stuck:
+                self.output.welded_pwm = self.pwm_out  # frozen from now on
+            if old and self.output.torque_stuck == "on":
+                self["torque_enable"] = 1  # acknowledged, never applied (injected fault)
+                return
             if new and self.hardware_error & self.mem[63]:
                 self["torque_enable"] = 0  # only a reboot brings torque back
                 return
             if new != old:
+                if new:
+                    self.output.latched_pwm = None
+                else:
+                    self._latch_output()
                 self._fold_turns()
                 self._hold_here(now_s)
         elif name == "operating_mode" and new != old:
@@ -321,6 +345,9 @@ class EmulatedServo:
             self._start_velocity_ramp(now_s)
         elif name == "goal_pwm":
             self._maybe_torque_on_by_goal(now_s)
+            if self.output.latched_pwm is not None and self.mem[11] == OperatingMode.PWM:
+                # a stuck output stage still obeys Goal PWM (in PWM mode it is the output)
+                self.output.latched_pwm = float(self["goal_pwm"])
         elif name == "bus_watchdog":
             self.fw.last_rx_s = now_s
         elif name == "drive_mode" and (new ^ old) & 0x01:
@@ -454,7 +481,8 @@ class EmulatedServo:
             bits |= HardwareErrorBit.OVERLOAD
         if bits:
             self.mem[70] |= int(bits) & 0xFF
-        if self.mem[70] & self.mem[63] and self.torque_on:
+        if self.mem[70] & self.mem[63] and self.torque_on and self.output.torque_stuck != "on":
+            self._latch_output()
             self["torque_enable"] = 0
             self._hold_here(now_s)
 
@@ -477,6 +505,8 @@ class EmulatedServo:
 
     def control(self, now_s: float) -> float:
         """Run one control period; return the armature voltage in the CCW frame [V]."""
+        if self.fw.power_up_s is not None and now_s >= self.fw.power_up_s - 1e-9:
+            self._power_up(now_s)
         now_ms = now_s * 1e3
         mode = self.mem[11]
         d = self._dir
@@ -522,7 +552,7 @@ class EmulatedServo:
                 moving_status |= MovingStatusBit.IN_POSITION
             if abs(e) > FOLLOWING_ERROR_TICKS:
                 moving_status |= MovingStatusBit.FOLLOWING_ERROR
-        pwm = max(-pwm_cap, min(pwm_cap, pwm))
+        pwm = self._output_stage(max(-pwm_cap, min(pwm_cap, pwm)))
         self.pwm_out = pwm
         self["present_pwm"] = int(round(pwm))
         moving = abs(self["present_velocity"]) > self["moving_threshold"] or bool(
@@ -530,7 +560,61 @@ class EmulatedServo:
         self.mem[122] = int(moving)
         self.mem[123] = int(moving_status)
         self["realtime_tick"] = int(now_ms) % 32768
-        return d * pwm / units.PWM_FULL_SCALE * self.supply_voltage_v
+        leads = -1 if self.output.leads_reversed else 1
+        return leads * d * pwm / units.PWM_FULL_SCALE * self.supply_voltage_v
+
+    # ---------------------------------------------------------------- output stage
+    def _output_stage(self, pwm: float) -> float:
+        """Duty the H-bridge applies [PWM counts] for the firmware's limited output ``pwm``."""
+        out = self.output
+        if out.welded_pwm is not None:
+            return out.welded_pwm  # a welded stage: nothing the host writes matters
+        if out.latched_pwm is not None and self.torque_on:
+            out.latched_pwm = None  # torque back on (e.g. by a goal update): firmware rules
+        if out.torque_lost is not None:
+            return 0.0
+        if out.latched_pwm is not None:
+            # stuck stage: the last output, never more than Goal PWM allows (Goal PWM = 0
+            # stops it for good, in every mode)
+            cap = min(abs(self["goal_pwm"]), self["pwm_limit"])
+            out.latched_pwm = max(-cap, min(cap, out.latched_pwm))
+            return out.latched_pwm
+        return pwm
+
+    def _latch_output(self) -> None:
+        """Torque is going off: a stuck-"off" stage keeps its present output."""
+        if self.output.torque_stuck == "off":
+            self.output.latched_pwm = self.pwm_out
+
+    def stick_torque(self, reads_back: str | None) -> None:
+        """Inject (``"on"``/``"off"``) or remove (None) a torque-stuck-on fault.
+
+        See :meth:`cadel.hardware.emulator.Emulator.stick_torque`.
+        """
+        self.output.torque_stuck = reads_back
+        if reads_back != "off":
+            self.output.latched_pwm = None
+        if reads_back is None:
+            self.output.welded = False
+            self.output.welded_pwm = None
+
+    def lose_torque(self, reads_back: str | None, now_s: float) -> None:
+        """Inject (``"on"``/``"off"``) or remove (None) a dead output stage.
+
+        See :meth:`cadel.hardware.emulator.Emulator.lose_torque`.
+        """
+        self.output.torque_lost = reads_back
+        if reads_back is None:
+            return
+        self.pwm_out = 0.0
+        self["present_pwm"] = 0
+        if reads_back == "off" and self.torque_on:
+            # the firmware notices and turns torque off (no Hardware Error bit); like any
+            # Torque Enable change this re-bases Present Position within one turn
+            self["torque_enable"] = 0
+            self.output.latched_pwm = None
+            self._fold_turns()
+            self._hold_here(now_s)
 
     @staticmethod
     def _clamp_integ(integ: float, ki: float, cap: float) -> float:
@@ -541,14 +625,40 @@ class EmulatedServo:
 
     # ------------------------------------------------------------------ lifecycle
     def reboot(self, now_s: float, downtime_s: float) -> None:
-        """REBOOT: RAM back to defaults, errors cleared, EEPROM kept."""
+        """REBOOT: RAM back to defaults, errors cleared, EEPROM kept, turn count lost.
+
+        The servo is deaf for ``downtime_s`` and drives 0 V meanwhile.  As after a power
+        cycle, Present Position comes back within one turn: the multi-turn count is
+        folded away at the reboot and again when the servo starts (the motor may have
+        moved while it was down); the encoder angle itself stays continuous.
+        """
         eeprom = bytes(self.mem[:64])
         self._load_defaults(keep_id=True, keep_baud=True)
         self.mem[:64] = eeprom
         self.injected_errors = 0
-        self.fw = _Firmware(rebooting_until_s=now_s + downtime_s, last_rx_s=now_s)
+        self.fw = _Firmware(rebooting_until_s=now_s + downtime_s, last_rx_s=now_s,
+                            turn_offset_ticks=self.fw.turn_offset_ticks,
+                            power_up_s=now_s + downtime_s)
+        self.output.latched_pwm = None
+        self.output.welded_pwm = None  # the driver lost power: a welded stage lets go
         self.pwm_out = 0.0
-        self._refresh_present()
+        self._fold_turns()
+        self["goal_position"] = self["present_position"]
+        self._hold_here(now_s)
+
+    def power_cycle(self, now_s: float, off_s: float) -> None:
+        """Power lost for ``off_s`` and back: the same restart as :meth:`reboot`.
+
+        RAM back to defaults, EEPROM kept, errors cleared, turn count lost, deaf (and
+        at 0 V) while off.  Injected output-stage faults stay, but a stuck stage's
+        latched output is gone (the driver lost power).
+        """
+        self.reboot(now_s, off_s)
+
+    def _power_up(self, now_s: float) -> None:
+        """End of a restart: read the absolute encoder (within one turn) again."""
+        self.fw.power_up_s = None
+        self._fold_turns()
         self["goal_position"] = self["present_position"]
         self._hold_here(now_s)
 

@@ -5,15 +5,24 @@ planned motion (:func:`cadel.trajectory.plan_trajectory` refuses an unsafe one),
 controller design at the session's rate, the mode's requirements.  :func:`run_session`
 then drives a :class:`~cadel.hardware.device.Device` through the phases
 
-``home`` (check the start pose; a slow quintic move to it if needed) -> ``cycle`` (the
-planned motion, ``session.cycles`` times) -> ``return`` (back to the start pose if the
-motion ends elsewhere) -> torque off (or hold),
+``settle`` (the pose established by the calibration, checked, held for
+``session.settle_s`` and checked again: held, plausible holding effort) -> ``home`` (a
+slow quintic move to the motion's start if needed) -> ``cycle`` (the planned motion,
+``session.cycles`` times) -> ``return`` (back to the start pose if the motion ends
+elsewhere) -> a verified stop (zero command, torque off or hold, read back),
 
 with one read and at most one write per control period, every period logged
 (:mod:`cadel.hardware.log`) and checked by :class:`~cadel.hardware.safety.SafetyMonitor`.
-A violation, Ctrl-C or a stop request ends the motion with a controlled stop (the
-reference frozen at the measured pose for ``session.stop_duration_s``; skipped when the
-bus or the servo cannot obey) followed by torque off or hold.
+A violation, Ctrl-C, SIGTERM/SIGHUP (with ``handle_signals``) or a stop request ends the
+motion with a controlled stop (the reference frozen at the measured pose for
+``session.stop_duration_s``; skipped when the bus or the servo cannot obey) followed by
+the verified stop; a servo that does not confirm it is named in the result, the log
+(``stop-not-confirmed``, then ``after-stop`` rows) and by the CLI.
+
+Before the first byte that enables torque: the scenario, the motion and the design are
+validated (:func:`prepare_session`), the log file is checked and opened, and the pose
+is established from the calibration (:mod:`cadel.hardware.calibration`; a missing or
+stale one refuses the session with the command that makes it).
 
 The modes (``session.mode``):
 
@@ -32,7 +41,8 @@ The modes (``session.mode``):
 
 With no port (``session.port = ""`` and no ``--port``) the session starts
 :class:`~cadel.hardware.emulator.Emulator` in this process (coupled through the
-scenario's forearm, wire timing) and talks to it through the same bus code.
+scenario's forearm, wire timing) and talks to it through the same bus code; that
+emulated arm starts at the zero pose, so it is calibrated at its start.
 """
 
 from __future__ import annotations
@@ -51,10 +61,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cadel import units
 from cadel.config import Scenario
-from cadel.errors import BusError, ConfigError
+from cadel.errors import BusError, ConfigError, PortLostError
+from cadel.hardware.calibration import (
+    Calibration,
+    CalibrationError,
+    calibrate_bus,
+    check_calibration,
+    geometry_fingerprint,
+    recalibrate_hint,
+)
 from cadel.hardware.device import Command, Device, DeviceInfo, DeviceSetup, DeviceState, StopReport
-from cadel.hardware.log import LogWriter, log_columns
+from cadel.hardware.log import LogWriter, check_log_path, log_columns
+from cadel.hardware.loopstats import PeriodStats
 from cadel.hardware.safety import SafetyLimits, SafetyMonitor, Violation
 from cadel.hardware.xl430 import PositionGainConversion, position_gains_from_pid
 from cadel.model.plant import DeviceModel
@@ -152,6 +172,12 @@ def prepare_session(scenario: Scenario) -> SessionPlan:
 
     ses = scenario.session
     model = DeviceModel.from_scenario(scenario)
+    if ses.zero_ticks:
+        raise ConfigError(
+            f"session.zero_ticks = {list(ses.zero_ticks)} cannot establish the elbow angle: the "
+            "servos forget their turn count at power-off and re-base it at every torque change; "
+            "remove it and run 'cadel calibrate' with the forearm at a known pose"
+        )
     if not scenario.controllers and ses.mode != "profile":
         raise ConfigError(
             f"session.mode {ses.mode!r} needs a controller; the scenario lists no [[controllers]]"
@@ -190,7 +216,6 @@ def prepare_session(scenario: Scenario) -> SessionPlan:
         watchdog_s=ses.watchdog_s,
         position_limits_rad=(float(np.min(th)), float(np.max(th))),
         position_gains=dict(gains.table) if gains else None,
-        zero_ticks=tuple(ses.zero_ticks),
     )
     limits = SafetyLimits.from_scenario(scenario, model, dt)
     return SessionPlan(
@@ -251,6 +276,8 @@ class SessionResult:
     info : DeviceInfo
     summary : dict
         Loop statistics and the largest errors (also the log's ``end`` event).
+    signal : str or None
+        The signal (SIGTERM, SIGHUP) that stopped it, if any.
     """
 
     log_path: Path
@@ -261,6 +288,7 @@ class SessionResult:
     stop: StopReport
     info: DeviceInfo
     summary: dict[str, Any] = field(default_factory=dict)
+    signal: str | None = None
 
     @property
     def completed(self) -> bool:
@@ -370,11 +398,12 @@ class _Loop:
         self.next_t = self.t0
         self.prev_read: float | None = None
         self.prev_ok = True
-        self.periods: list[float] = []
+        self.stats = PeriodStats()
         self.max_err = 0.0
         self.last_state: DeviceState | None = None
         self.last_progress = 0.0
         self.elapsed_ref = 0.0
+        self.supply_v = plan.setup.supply_voltage_v
 
     # -- timing
     def _wait(self) -> float:
@@ -390,13 +419,37 @@ class _Loop:
         self.next_t += dt
         return period
 
-    def _read(self) -> tuple[DeviceState | None, str]:
+    def _read(self) -> tuple[DeviceState | None, str, bool]:
+        """``(state, problem, port_lost)``: a failed transaction gives ``(None, why, lost)``."""
         try:
-            return self.dev.read(), ""
+            return self.dev.read(), "", False
         except BusError as err:
-            return None, str(err)
+            return None, str(err), isinstance(err, PortLostError)
 
-    # -- commands
+    def _send(self, cmd: Command | None) -> tuple[str, bool]:
+        """Write a command (recording its duty for the torque monitor).
+
+        Returns ``(problem, port_lost)``; ``("", False)`` when it went out.
+        """
+        if cmd is None:
+            if self.plan.mode == "pwm":
+                self.monitor.commanded_duty(None)
+            return "", False
+        try:
+            self.dev.write(cmd)
+        except BusError as err:
+            self.monitor.commanded_duty(None)
+            return str(err), isinstance(err, PortLostError)
+        if cmd.kind == "pwm":
+            counts = getattr(self.dev, "pwm_counts", None)
+            if counts is not None:
+                duty = np.array([counts(v) for v in cmd.value], dtype=float) / units.PWM_FULL_SCALE
+            else:
+                lim = self.plan.setup.pwm_limit
+                duty = np.clip(np.asarray(cmd.value, dtype=float) / self.supply_v, -lim, lim)
+            self.monitor.commanded_duty(duty)
+        return "", False
+
     def _command(self, phase: _Phase, j: int, t_s: float, state: DeviceState) -> Command | None:
         r = phase.ref
         mode = self.plan.mode
@@ -492,8 +545,6 @@ class _Loop:
         if now - self.last_progress < 0.25:
             return
         self.last_progress = now
-        per = self.periods[-200:]
-        rate = 1.0 / float(np.mean(per)) if per else math.nan
         volts = float(np.mean(state.input_voltage_v)) if state is not None else math.nan
         self.progress(
             SessionProgress(
@@ -504,16 +555,24 @@ class _Loop:
                 self.plan.trajectory.duration_s,
                 err_deg,
                 volts,
-                rate,
+                self.stats.recent_rate_hz,
             )
         )
 
     # -- phases
-    def run_phase(self, phase: _Phase) -> tuple[Violation | None, bool, DeviceState | None]:
-        """Run one phase (its reference in wall-clock time); return (violation, interrupted, state)."""
+    def run_phase(
+        self,
+        phase: _Phase,
+        observe: Callable[[float, DeviceState], None] | None = None,
+    ) -> tuple[Violation | None, bool, DeviceState | None]:
+        """Run one phase (its reference in wall-clock time); return (violation, interrupted, state).
+
+        ``observe(t_ref, state)`` sees every good reading (the settle phase's checks).
+        """
         cyc_dur = self.plan.cycle_duration_s
         r = phase.ref
         t_phase0: float | None = None
+        self.monitor.driving = True
         while True:
             if self.stop_request is not None and self.stop_request.is_set():
                 return None, True, self.last_state
@@ -524,7 +583,7 @@ class _Loop:
             if t_ref > phase.duration_s + 0.5 * self.plan.dt_s:
                 break
             j = phase.index(t_ref)
-            state, problem = self._read()
+            state, problem, lost = self._read()
             cycle = min(int(t_ref // cyc_dur) + 1, self.plan.cycles) if phase.name == "cycle" else 0
             refs = (
                 float(r.theta[j]),
@@ -533,35 +592,41 @@ class _Loop:
                 float(r.load_torque[j]),
             )
             if state is None:
-                v = self.monitor.transaction_failed(problem)
+                v = self.monitor.transaction_failed(problem, port_lost=lost)
                 self._row(phase.name, cycle, t_ref, period, None, None, *refs)
                 if v is not None:
                     return v, False, self.last_state
                 continue
-            self.periods.append(period)
+            self.stats.add(period)
             v = self.monitor.check(state, refs[0], refs[2], period)
             self.last_state = state
+            alpha = self.monitor.elbow_angle(state)
+            err_deg = math.degrees(abs(refs[2] - alpha))
+            if math.isfinite(err_deg):
+                self.max_err = max(self.max_err, err_deg)  # the tripping sample included
             if v is not None:
                 self._row(phase.name, cycle, t_ref, period, state, None, *refs)
                 return v, False, state
+            if observe is not None:
+                observe(t_ref, state)
             cmd = self._command(phase, j, t_ref, state)
-            if cmd is not None:
-                try:
-                    self.dev.write(cmd)
-                except BusError as err:
-                    v = self.monitor.transaction_failed(str(err))
-                    if v is not None:
-                        return v, False, state
-            alpha = self.monitor.elbow_angle(state)
-            err_deg = math.degrees(abs(refs[2] - alpha))
-            self.max_err = max(self.max_err, err_deg)
+            problem, lost = self._send(cmd)
+            if problem:
+                v = self.monitor.transaction_failed(problem, port_lost=lost)
+                self._row(phase.name, cycle, t_ref, period, state, None, *refs)
+                if v is not None:
+                    return v, False, state
+                continue
             self._row(phase.name, cycle, t_ref, period, state, cmd, *refs)
-            self._report(phase.name, cycle, self.elapsed_ref + t_ref, err_deg, state)
-        self.elapsed_ref += phase.duration_s
+            t_progress = self.elapsed_ref + (t_ref if phase.name != "settle" else 0.0)
+            self._report(phase.name, cycle, t_progress, err_deg, state)
+        if phase.name != "settle":  # progress time counts the motion, not the start checks
+            self.elapsed_ref += phase.duration_s
         return None, False, self.last_state
 
     def controlled_stop(self, state: DeviceState | None) -> None:
         """Hold the measured pose for ``session.stop_duration_s`` (logged as phase ``stop``)."""
+        self.monitor.commanded_duty(None)
         if state is None:
             return
         theta_hold = state.position_rad.copy()
@@ -571,11 +636,11 @@ class _Loop:
         fails = 0
         for j in range(n):
             period = self._wait()
-            st, _ = self._read()
+            st, _, lost = self._read()
             cmd = None
             if st is None:
                 fails += 1
-                if fails >= self.plan.limits.max_failed_transactions:
+                if lost or fails >= self.plan.limits.max_failed_transactions:
                     return
             else:
                 fails = 0
@@ -585,41 +650,75 @@ class _Loop:
                         self.dev.write(cmd)
                         first = False
                     except BusError:
-                        pass
-            self._row(
-                "stop",
-                0,
-                j * self.plan.dt_s,
-                period,
-                st,
-                cmd,
-                float(np.mean(theta_hold)),
-                0.0,
-                alpha,
-                math.nan,
-            )
+                        cmd = None
+            self._row("stop", 0, j * self.plan.dt_s, period, st, cmd,
+                      float(np.mean(theta_hold)), 0.0, alpha, math.nan)
 
-
-def _stats(periods: list[float]) -> dict[str, float]:
-    if not periods:
-        return {
-            "loop_period_median_s": math.nan,
-            "loop_period_p99_s": math.nan,
-            "loop_rate_hz": math.nan,
-        }
-    p = np.asarray(periods[1:] or periods)
-    return {
-        "loop_period_median_s": float(np.median(p)),
-        "loop_period_p99_s": float(np.percentile(p, 99)),
-        "loop_period_max_s": float(np.max(p)),
-        "loop_rate_hz": float(1.0 / np.mean(p)),
-    }
+    def watch_after_stop(self, duration_s: float) -> None:
+        """Log the servos for ``duration_s`` after a stop that was not confirmed (phase ``after-stop``)."""
+        n = max(1, int(round(duration_s / self.plan.dt_s)))
+        for j in range(n):
+            period = self._wait()
+            st, _, lost = self._read()
+            self._row("after-stop", 0, j * self.plan.dt_s, period, st, None,
+                      math.nan, math.nan, math.nan, math.nan)
+            if lost:
+                return
 
 
 def default_log_path(plan: SessionPlan) -> Path:
     """``<session.log_dir>/session-<UTC time>-<mode>.jsonl``."""
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
     return Path(plan.scenario.session.log_dir) / f"session-{stamp}-{plan.mode}.jsonl"
+
+
+#: Signals that end a session with the same controlled stop as Ctrl-C.
+STOP_SIGNALS: tuple[str, ...] = ("SIGTERM", "SIGHUP")
+#: How long the session logs the servos after a stop that was not confirmed [s].
+AFTER_STOP_WATCH_S = 0.3
+
+
+@contextlib.contextmanager
+def stop_on_signals(event: threading.Event, received: list[str]) -> Iterator[None]:
+    """Turn SIGTERM and SIGHUP into a stop request (as Ctrl-C) while the block runs.
+
+    Only in the main thread (elsewhere Python cannot install handlers: a no-op).  The
+    previous handlers are restored afterwards.  ``received`` collects the signal names.
+    """
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old: dict[int, Any] = {}
+
+    def handler(signum: int, frame: Any) -> None:  # noqa: ARG001
+        received.append(signal.Signals(signum).name)
+        event.set()
+
+    for name in STOP_SIGNALS:
+        sig = getattr(signal, name, None)
+        if sig is not None:
+            old[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def max_passive_speed_rad_s(model: DeviceModel) -> float:
+    """Fastest motor speed the arm reaches by itself with the torque off [rad/s].
+
+    Gravity's largest load on a motor over the range of motion against the motor's
+    viscous friction alone (open-circuit armature: no back-emf braking), with a factor
+    1.5 and 0.2 rad/s of margin.  A stopped servo moving faster is still being driven.
+    """
+    lo, hi = model.range_of_motion_rad
+    a = np.linspace(lo, hi, 121)
+    tau = float(np.max(np.abs(model.motor_load_torque(a))))
+    fm = max(model.motor.friction_nm_s_per_rad, 1e-6)
+    return 1.5 * tau / fm + 0.2
 
 
 def run_session(
@@ -630,6 +729,8 @@ def run_session(
     progress: Callable[[SessionProgress], None] | None = None,
     stop_request: threading.Event | None = None,
     on_start: Callable[[SessionPlan, DeviceInfo], None] | None = None,
+    calibration: Calibration | None = None,
+    handle_signals: bool = False,
 ) -> SessionResult:
     """Run a session (see the module docstring).
 
@@ -641,47 +742,110 @@ def run_session(
         The motors; default: the bus on ``session.port``, or an in-process emulator when
         the port is ``""``.
     log_path : path, optional
-        The log file; default :func:`default_log_path`.
+        The log file; default :func:`default_log_path`.  Checked before anything opens.
     progress : callable, optional
         Receives a :class:`SessionProgress` about 4 times a second.
     stop_request : threading.Event, optional
         Set it to stop the session in a controlled way (as Ctrl-C does).
     on_start : callable, optional
         Called with the plan and the device info once the device is open.
+    calibration : Calibration, optional
+        For a bus: the calibration to use instead of ``session.calibration_file``
+        (it is then not written back).
+    handle_signals : bool
+        Turn SIGTERM and SIGHUP into a controlled stop while the session runs (the CLI
+        sets it; main thread only).
 
     Returns
     -------
     SessionResult
+
+    Raises
+    ------
+    ConfigError, CalibrationError, BusError
+        Before the torque goes on: a log file that cannot be written, no valid
+        calibration, servos that cannot be opened.
     """
     plan = scenario if isinstance(scenario, SessionPlan) else prepare_session(scenario)
     ses = plan.scenario.session
-    if device is not None:
-        return _run(plan, device, log_path, progress, stop_request, on_start, emulator=None)
-    if ses.port:
+    path = check_log_path(Path(log_path) if log_path is not None else default_log_path(plan))
+    event = stop_request if stop_request is not None else threading.Event()
+    signals: list[str] = []
+    guard = stop_on_signals(event, signals) if handle_signals else contextlib.nullcontext()
+    with guard:
+        if device is not None:
+            return _run(plan, device, path, progress, event, on_start, None, calibration, signals)
         from cadel.hardware.bus import DynamixelBus
 
-        return _run(
-            plan, DynamixelBus(ses.port, ses.baud), log_path, progress, stop_request, on_start, None
-        )
-    from cadel.hardware.bus import DynamixelBus
+        if ses.port:
+            return _run(plan, DynamixelBus(ses.port, ses.baud), path, progress, event, on_start,
+                        None, calibration, signals)
+        with emulated_port(plan) as (port, emu):
+            return _run(plan, DynamixelBus(port, ses.baud), path, progress, event, on_start, emu,
+                        calibration, signals)
 
-    with emulated_port(plan) as (port, emu):
-        return _run(
-            plan, DynamixelBus(port, ses.baud), log_path, progress, stop_request, on_start, emu
-        )
+
+def _establish_pose(
+    plan: SessionPlan, dev: Device, emulator: Any, calibration: Calibration | None
+) -> tuple[str, Calibration | None, Path | None]:
+    """Establish the motor zero of a bus before the torque goes on.
+
+    Returns ``(how, calibration, file to write re-basings to)``.  A device other than a
+    bus (the simulated plant) knows its pose by construction.
+    """
+    if not hasattr(dev, "apply_calibration"):
+        return "the simulated plant's own state", None, None
+    ses = plan.scenario.session
+    fp = geometry_fingerprint(plan.scenario)
+    if emulator is not None and calibration is None:
+        # cadel's own emulator starts with the forearm at the zero pose by construction
+        cal = calibrate_bus(dev, plan.scenario, plan.model, plan.model.geometry.zero_elbow_angle_rad,
+                            note="in-process emulator, calibrated at its start pose")
+        dev.apply_calibration(cal.zero_ticks)
+        return "in-process emulator (the emulated arm starts at the zero pose)", cal, None
+    cal_path: Path | None = None
+    if calibration is None:
+        cal_path = Path(ses.calibration_file)
+        hint = recalibrate_hint(plan.scenario.source)
+        try:
+            calibration = Calibration.load(cal_path)
+        except CalibrationError as err:
+            raise CalibrationError(
+                f"{err}: a session cannot start from a pose it cannot establish (the servos "
+                f"know their shaft only within one turn); {hint}"
+            ) from None
+    else:
+        hint = recalibrate_hint(plan.scenario.source)
+    check_calibration(
+        calibration,
+        ids=tuple(plan.setup.ids),
+        mount_signs=tuple(plan.setup.mount_signs),
+        fingerprint=fp,
+        tokens_read=dev.read_tokens(),
+        homing_offsets_read=dev.homing_offsets(),
+        path=cal_path or "given",
+        hint=hint,
+    )
+    zero = dev.apply_calibration(calibration.zero_ticks)
+    calibration = calibration.with_zero_ticks(zero)
+    if cal_path is not None:
+        calibration.save(cal_path)  # the frame re-based by open(), for the next session
+    when = calibration.created_utc
+    return f"calibration {cal_path or '(given)'} of {when}", calibration, cal_path
 
 
 def _run(
     plan: SessionPlan,
     dev: Device,
-    log_path: str | Path | None,
+    path: Path,
     progress: Callable[[SessionProgress], None] | None,
-    stop_request: threading.Event | None,
+    stop_request: threading.Event,
     on_start: Callable[[SessionPlan, DeviceInfo], None] | None,
     emulator: Any,
+    calibration: Calibration | None,
+    signals: list[str],
 ) -> SessionResult:
     ses = plan.scenario.session
-    path = Path(log_path) if log_path is not None else default_log_path(plan)
     info = dev.open(plan.setup)
     if emulator is not None:
         info = DeviceInfo(
@@ -694,11 +858,21 @@ def _run(
             ("in-process emulator, coupled, wire timing",),
         )
     log: LogWriter | None = None
+    enabled = False
+    loop: _Loop | None = None
     try:
+        pose_how, cal, cal_path = _establish_pose(plan, dev, emulator, calibration)
+        if cal is not None and cal_path is not None:
+            state_cal = [cal]
+
+            def rebased(zero: tuple[int, ...]) -> None:
+                state_cal[0] = state_cal[0].with_zero_ticks(zero)
+                state_cal[0].save(cal_path)
+
+            dev.on_rebase = rebased  # type: ignore[attr-defined]
         if on_start is not None:
             on_start(plan, info)
         static = _static_phases(plan)  # before the torque is on: no stall after it
-        dev.enable()
         header = {
             "columns": list(log_columns(plan.setup.n_motors)),
             "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(),
@@ -720,13 +894,20 @@ def _run(
                 "ids": list(plan.setup.ids),
                 "mount_signs": list(plan.setup.mount_signs),
                 "zero_ticks": list(getattr(dev, "zero_ticks", ()) or ()),
+                "pose_established_by": pose_how,
             },
+            "disabled_monitors": sorted(plan.limits.disabled),
             "warnings": list(info.warnings),
             "gain_conversion": plan.gains.lines() if plan.gains else [],
             "gains_table": dict(plan.gains.table) if plan.gains else {},
         }
-        log = LogWriter(path, header)
+        log = LogWriter(path, header)  # opened before the first byte that enables torque
+        if plan.limits.disabled:
+            log.event("monitors-disabled", monitors=sorted(plan.limits.disabled))
         loop = _Loop(plan, dev, log, progress, stop_request)
+        dev.enable()
+        enabled = True
+        loop.t0 = loop.next_t = time.monotonic()
         violation, interrupted, state = None, False, None
         reason = "completed"
         try:
@@ -740,20 +921,29 @@ def _run(
                 "safety-stop", monitor=violation.monitor, reason=violation.reason, period=loop.k - 1
             )
         elif interrupted:
-            reason = "stopped by the operator (Ctrl-C or a stop request)"
-            log.event("interrupt", reason=reason, period=loop.k - 1)
+            why = f"signal {signals[0]}" if signals else "Ctrl-C or a stop request"
+            reason = f"stopped by the operator ({why})"
+            log.event("interrupt", reason=reason, period=loop.k - 1, signal=signals[0] if signals else None)
         if violation is not None or interrupted:
             if violation is None or violation.monitor not in NO_CONTROLLED_STOP:
                 try:
                     loop.controlled_stop(state)
                 except KeyboardInterrupt:
                     pass
-        report = dev.stop(hold=ses.stop == "hold")
+        report = dev.stop(hold=ses.stop == "hold",
+                          max_passive_speed_rad_s=max_passive_speed_rad_s(plan.model))
+        if not report.ok:
+            log.event("stop-not-confirmed", servos=list(report.failed_ids),
+                      messages=list(report.messages),
+                      velocity_rad_s=list(report.velocity_rad_s))
+            with contextlib.suppress(KeyboardInterrupt):
+                loop.watch_after_stop(AFTER_STOP_WATCH_S)
         summary = {
-            **_stats(loop.periods),
+            **loop.stats.summary(),
             "periods": loop.k,
             "max_tracking_error_elbow_deg": loop.max_err,
-            "stop_behaviour": report.behaviour,
+            "stop_behaviour": report.summary_line(),
+            "stop_confirmed": report.ok,
             "torque_on": list(report.torque_on),
             "stop_messages": list(report.messages),
         }
@@ -764,10 +954,21 @@ def _run(
             interrupted=interrupted,
             summary=summary,
         )
-        return SessionResult(path, reason, violation, interrupted, loop.k, report, info, summary)
-    except BaseException:
-        with contextlib.suppress(Exception):
-            dev.stop(hold=False)
+        return SessionResult(path, reason, violation, interrupted, loop.k, report, info, summary,
+                             signal=signals[0] if signals else None)
+    except BaseException as err:
+        report = None
+        if enabled:
+            with contextlib.suppress(Exception):
+                report = dev.stop(hold=False,
+                                  max_passive_speed_rad_s=max_passive_speed_rad_s(plan.model))
+        if log is not None and enabled:
+            with contextlib.suppress(Exception):
+                log.event("end", reason=f"internal error: {type(err).__name__}: {err}",
+                          monitor=None, interrupted=isinstance(err, KeyboardInterrupt),
+                          summary={"periods": loop.k if loop else 0,
+                                   "stop_behaviour": report.summary_line() if report else "unknown",
+                                   "stop_confirmed": bool(report and report.ok)})
         raise
     finally:
         if log is not None:
@@ -791,21 +992,71 @@ def _static_phases(plan: SessionPlan) -> list[_Phase]:
     return phases
 
 
+#: The arm may move at most this much while the start pose is held [rad of elbow angle].
+SETTLE_HOLD_TOLERANCE_RAD = math.radians(2.0)
+
+
+def _settle_phase(alpha0: float, duration_s: float, model: DeviceModel) -> _Phase:
+    traj = Trajectory((Piece(0.0, duration_s, np.array([alpha0, 0, 0, 0, 0, 0.0]), "settle"),))
+    return _phase("settle", traj, model)
+
+
+def _check_settle(
+    plan: SessionPlan, alpha0: float, seen: list[tuple[float, DeviceState]]
+) -> Violation | None:
+    """Start-pose plausibility after the settle phase (independent of the assumed zero's turn).
+
+    * the pose was held: the elbow moved less than :data:`SETTLE_HOLD_TOLERANCE_RAD`
+      (reversed motor leads, a loose cable, a servo fighting the other);
+    * the holding effort is plausible: each motor's mean Present PWM voltage over the
+      second half matches the gravity-holding voltage the model predicts at the
+      established pose within ``session.safety.max_holding_voltage_error_v`` (no arm in
+      the cuffs, a cable off its pulley, a wrong forearm mass, reversed leads).
+    """
+    if not seen:
+        return None
+    mon = SafetyMonitor(plan.limits, plan.model.geometry, plan.setup.ids)
+    alphas = np.array([mon.elbow_angle(s) for _, s in seen])
+    drift = float(np.max(np.abs(alphas - alpha0)))
+    if drift > SETTLE_HOLD_TOLERANCE_RAD:
+        return Violation(
+            "start-pose",
+            f"start pose not held: the elbow moved {math.degrees(drift):.1f} deg while it was held "
+            f"for {plan.scenario.session.settle_s:g} s (limit {math.degrees(SETTLE_HOLD_TOLERANCE_RAD):g} "
+            "deg); check the motor wiring (reversed leads), the cables and the calibration",
+        )
+    t_end = seen[-1][0]
+    half = [s for t, s in seen if t >= 0.5 * t_end] or [seen[-1][1]]
+    volts = np.mean([s.pwm_duty * s.input_voltage_v for s in half], axis=0)
+    expect = float(plan.model.required_voltage(np.array([alpha0]), np.zeros(1), np.zeros(1))[0])
+    tol = plan.scenario.session.safety.max_holding_voltage_error_v
+    for k, v in enumerate(volts):
+        if abs(float(v) - expect) > tol:
+            return Violation(
+                "start-pose",
+                f"implausible holding effort: servo {plan.setup.ids[k]} needs {float(v):.2f} V to hold "
+                f"the arm at {math.degrees(alpha0):.1f} deg where the model expects {expect:.2f} V "
+                f"(tolerance {tol:g} V); check that the forearm is in the cuffs, the cables are on "
+                "their pulleys, the motor wiring and the calibration",
+            )
+    return None
+
+
 def _run_phases(
     plan: SessionPlan, loop: _Loop, static: list[_Phase]
 ) -> tuple[Violation | None, bool, DeviceState | None]:
-    """Home (or check), the cycles, the return move."""
+    """Check the start pose, settle (hold it, check it), home if needed, the cycles, return."""
     model = plan.model
     ses = plan.scenario.session
-    # check the start pose on the first reading
-    state, problem = loop._read()
+    state, problem, lost = loop._read()
     if state is None:
-        v = loop.monitor.transaction_failed(problem)
+        v = loop.monitor.transaction_failed(problem, port_lost=lost)
         return (
             v or Violation("communication", f"communication failure at the start: {problem}"),
             False,
             None,
         )
+    loop.last_state = state
     alpha0 = loop.monitor.elbow_angle(state)
     a_start = plan.trajectory.start_angle_rad
     if not math.isfinite(alpha0) or abs(alpha0 - a_start) > math.radians(ses.max_homing_deg):
@@ -819,11 +1070,23 @@ def _run_phases(
             False,
             state,
         )
+    v = loop.monitor.check(state, float(np.mean(state.position_rad)), alpha0, plan.dt_s)
+    if v is not None:
+        return v, False, state
+    seen: list[tuple[float, DeviceState]] = []
+    settle = _settle_phase(alpha0, ses.settle_s, model)
+    loop.log.event("phase", phase="settle", period=loop.k, duration_s=settle.duration_s)
+    v, interrupted, st = loop.run_phase(settle, observe=lambda t, s: seen.append((t, s)))
+    if v is not None or interrupted:
+        return v, interrupted, st
+    v = _check_settle(plan, alpha0, seen)
+    if v is not None:
+        return v, False, loop.last_state
+    loop.log.event("start-pose-checked", elbow_angle_deg=math.degrees(alpha0), period=loop.k)
     speed = math.radians(ses.homing_speed_deg_s)
     phases: list[_Phase] = []
-    alpha_meas = alpha0
     if abs(alpha0 - a_start) > HOME_TOLERANCE_RAD:
-        phases.append(_phase("home", _move(alpha_meas, a_start, speed), model))
+        phases.append(_phase("home", _move(alpha0, a_start, speed), model))
     phases += static
     for ph in phases:
         loop.log.event("phase", phase=ph.name, period=loop.k, duration_s=ph.duration_s)

@@ -5,20 +5,26 @@ simulation uses, applied to the ``cycle`` rows of the log (both motors: motor 2'
 gives the synchronisation delay by cross-correlation).  The simulated run is
 :func:`cadel.sim.study.run_scenario` of the logged scenario with the session's rate and
 number of cycles: the same controller design on the nonlinear device model.
+
+Which scenario: the log's own (its header), since it is what ran on the device.  A
+scenario given on the command line is only compared with it (:func:`resolve_scenario`
+warns about the keys that differ), and used instead when this version of cadel cannot
+read the log's (:func:`log_scenario` says why in one sentence).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from cadel.config.scenario import Scenario, validate
-from cadel.errors import ConfigError
-from cadel.hardware.log import SessionLog
+from cadel.errors import CadelError, ConfigError
+from cadel.hardware.log import SessionLog, dumps, json_safe
 from cadel.io import atomic_write_text
 from cadel.report.figures import plt, save_figure
 from cadel.report.html import html_report
@@ -27,22 +33,158 @@ FloatArray = np.ndarray
 
 
 def log_scenario(log: SessionLog) -> Scenario:
-    """The scenario the session ran (as logged in its header)."""
+    """The scenario the session ran (as logged in its header), validated by today's schema.
+
+    Raises
+    ------
+    ConfigError
+        One sentence when the header holds no scenario, or one this version of cadel
+        cannot read (an unknown key, a value out of range, not a table ...).
+    """
+    h = log.header
+    where = f"session log {str(log.path)!r}"
+    if "scenario" not in h:
+        raise ConfigError(f"{where} has no scenario in its header")
+    data = h["scenario"]
+    if not isinstance(data, Mapping):
+        raise ConfigError(
+            f"the scenario in the header of {where} cannot be read by this version of cadel: "
+            f"it is not a table, got {type(data).__name__}"
+        )
     try:
-        model = validate(log.header["scenario"])
-    except KeyError as err:
-        raise ConfigError(f"session log {str(log.path)!r} has no scenario in its header") from err
-    return Scenario(
-        model, str(log.header.get("source", "<log>")), tuple(log.header.get("overrides", ()))
-    )
+        model = validate(data)
+    except (CadelError, ValueError, TypeError, KeyError) as err:
+        raise ConfigError(
+            f"the scenario in the header of {where} cannot be read by this version of cadel: "
+            f"{err}"
+        ) from err
+    ov = h.get("overrides", ())
+    overrides = tuple(str(o) for o in ov) if isinstance(ov, (list, tuple)) else ()
+    return Scenario(model, str(h.get("source", "<log>")), overrides)
 
 
-def simulation_scenario(log: SessionLog) -> Scenario:
-    """The logged scenario set up to simulate the session: its rate and its cycles."""
-    sc = log_scenario(log)
-    ov = [f"simulation.controller_rate_hz={sc.session.rate_hz!r}"]
-    if sc.session.cycles > 1:
-        ov.append(f"trajectory.repetitions={sc.trajectory.repetitions * sc.session.cycles}")
+#: Keys :func:`scenario_differences` does not compare: where the session ran and where
+#: its log went (``cadel run --port/--baud`` set them), not what it did.
+CONNECTION_KEYS: tuple[str, ...] = ("session.port", "session.baud", "session.log_dir")
+
+#: How many differing keys a warning names at most.
+MAX_DIFFERENCES_SHOWN = 3
+
+
+def scenario_differences(
+    logged: Mapping[str, Any], given: Mapping[str, Any], ignore: Iterable[str] = CONNECTION_KEYS
+) -> list[str]:
+    """The keys whose values differ between two scenarios' ``as_dict()``, in file order.
+
+    Each entry reads ``"patient.forearm_mass_kg: 1.8 in the log, 1.5 given"`` (``absent``
+    for a key only one side holds); the keys of ``ignore`` are left out.
+    """
+    skip = set(ignore)
+    a, b = dict(_flat(logged)), dict(_flat(given))
+    keys = list(b) + [k for k in a if k not in b]
+    out = []
+    for k in keys:
+        if k in skip or (k in a and k in b and _same(a[k], b[k])):
+            continue
+        out.append(f"{k}: {_show(a, k)} in the log, {_show(b, k)} given")
+    return out
+
+
+def resolve_scenario(
+    log: SessionLog,
+    given: Scenario | None = None,
+    *,
+    uses: str = "the simulation overlay uses",
+) -> tuple[Scenario | None, list[str]]:
+    """The scenario to compute a log's metrics and simulation with, and the warnings.
+
+    Parameters
+    ----------
+    log : SessionLog
+    given : Scenario, optional
+        The scenario given on the command line, if any.
+    uses : str
+        The start of the warnings' last clause, e.g. ``"the metrics use"``.
+
+    Returns
+    -------
+    scenario : Scenario or None
+        The log's scenario when it can be read (a differing ``given`` one only causes a
+        warning); else ``given``; else None.
+    warnings : list of str
+        One-line warnings (without a ``warning:`` prefix) for the caller to print.
+    """
+    try:
+        logged = log_scenario(log)
+    except ConfigError as err:
+        if given is None:
+            return None, [str(err)]
+        return given, [f"{err}; {uses} the given scenario"]
+    if given is None:
+        return logged, []
+    diffs = scenario_differences(logged.as_dict(), given.as_dict())
+    if not diffs:
+        return logged, []
+    n = MAX_DIFFERENCES_SHOWN
+    shown = "; ".join(diffs[:n]) + (f"; and {len(diffs) - n} more" if len(diffs) > n else "")
+    return logged, [f"the log was recorded with another scenario ({shown}); {uses} the log's"]
+
+
+def read_warnings(log: SessionLog) -> list[str]:
+    """One-line warnings about the rows :func:`~cadel.hardware.log.read_log` had to skip."""
+    n = log.bad_rows
+    if n == 0:
+        return []
+    if n == 1:
+        return [
+            "1 row of the log is malformed (wrong number of values or a value of the wrong "
+            f"type) and was skipped: line {log.first_bad_line}"
+        ]
+    return [
+        f"{n} rows of the log are malformed (wrong number of values or a value of the wrong "
+        f"type) and were skipped; the first is line {log.first_bad_line}"
+    ]
+
+
+def _flat(d: Any, prefix: str = "") -> Iterable[tuple[str, Any]]:
+    if isinstance(d, Mapping) and d:
+        for k, v in d.items():
+            yield from _flat(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(d, list) and d and all(isinstance(x, Mapping) for x in d):
+        for i, x in enumerate(d):
+            yield from _flat(x, f"{prefix}[{i}]")
+    else:
+        yield prefix, d
+
+
+def _same(a: Any, b: Any) -> bool:
+    return bool(json_safe(a) == json_safe(b))
+
+
+def _show(d: Mapping[str, Any], key: str) -> str:
+    if key not in d:
+        return "absent"
+    text = json.dumps(json_safe(d[key]), ensure_ascii=False)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def simulation_scenario(log: SessionLog, base: Scenario | None = None) -> Scenario:
+    """The logged scenario (or ``base``) set up to simulate the session: its rate and cycles.
+
+    With ``base``, the rate and the number of cycles are the log's (its ``dt_s`` and
+    ``cycles``) where the header holds them, so the overlay matches the session.
+    """
+    sc = base if base is not None else log_scenario(log)
+    rate, cycles = sc.session.rate_hz, sc.session.cycles
+    if base is not None:
+        dt, n = log.header.get("dt_s"), log.header.get("cycles")
+        if isinstance(dt, (int, float)) and dt > 0 and abs(rate * dt - 1.0) > 1e-9:
+            rate = 1.0 / float(dt)
+        if isinstance(n, int) and not isinstance(n, bool) and n >= 1:
+            cycles = n
+    ov = [f"simulation.controller_rate_hz={rate!r}"]
+    if cycles > 1:
+        ov.append(f"trajectory.repetitions={sc.trajectory.repetitions * cycles}")
     return sc.with_overrides(ov)
 
 
@@ -102,12 +244,15 @@ def session_metrics(log: SessionLog, scenario: Scenario | None = None) -> dict[s
     )
 
 
-def simulated_outcome(log: SessionLog) -> Any:
-    """The simulated run of the session's scenario and controller (a ``RunOutcome``)."""
+def simulated_outcome(log: SessionLog, scenario: Scenario | None = None) -> Any:
+    """The simulated run of the session's scenario and controller (a ``RunOutcome``).
+
+    ``scenario`` is the simulation scenario (:func:`simulation_scenario`); default the log's.
+    """
     from cadel.sim.study import run_scenario
 
     name = log.header.get("controller") or None
-    sc = simulation_scenario(log)
+    sc = scenario or simulation_scenario(log)
     names = [name] if name else [str(sc.controllers[0]["name"])]
     _, outcomes = run_scenario(sc, names)
     return outcomes[0]
@@ -119,8 +264,10 @@ def summary_lines(log: SessionLog) -> list[str]:
     dev = h.get("device", {})
     end = log.end or {}
     summ = end.get("summary", {}) or {}
+    if not isinstance(summ, dict):
+        summ = {}
     c = log.columns
-    ok = c["ok"] == 1 if log.n_rows else np.array([], dtype=bool)
+    ok = c["ok"] == 1 if "ok" in c else np.ones(log.n_rows, dtype=bool)
     lines = [
         f"log          {log.path}",
         f"started      {h.get('started_utc', '?')}",
@@ -128,8 +275,9 @@ def summary_lines(log: SessionLog) -> list[str]:
         + (f" with {', '.join(h['overrides'])}" if h.get("overrides") else ""),
         f"device       {dev.get('kind', '?')} on {dev.get('port', '?')} at {dev.get('baud', '?')} baud, "
         f"ids {dev.get('ids')}, firmware {dev.get('firmware')}",
-        f"mode         {h.get('mode')} at {1.0 / h['dt_s']:.0f} Hz, controller {h.get('controller') or '-'}, "
-        f"{h.get('cycles')} cycle(s) of {h.get('cycle_duration_s', math.nan):.3g} s",
+        f"mode         {h.get('mode')} at {_rate_hz(h.get('dt_s')):.0f} Hz, "
+        f"controller {h.get('controller') or '-'}, "
+        f"{h.get('cycles')} cycle(s) of {_num(h.get('cycle_duration_s')):.3g} s",
         f"periods      {log.n_rows} logged, {int(np.sum(~ok))} failed transactions",
         f"ended        {log.stop_reason}",
     ]
@@ -139,15 +287,15 @@ def summary_lines(log: SessionLog) -> list[str]:
         lines.append(f"warning      {w}")
     if summ:
         lines.append(
-            f"loop         median period {1e3 * summ.get('loop_period_median_s', math.nan):.2f} ms, "
-            f"99th percentile {1e3 * summ.get('loop_period_p99_s', math.nan):.2f} ms, "
-            f"rate {summ.get('loop_rate_hz', math.nan):.0f} Hz"
+            f"loop         median period {1e3 * _num(summ.get('loop_period_median_s')):.2f} ms, "
+            f"99th percentile {1e3 * _num(summ.get('loop_period_p99_s')):.2f} ms, "
+            f"rate {_num(summ.get('loop_rate_hz')):.0f} Hz"
         )
         lines.append(
             f"stop         {summ.get('stop_behaviour')}, torque on {summ.get('torque_on')}"
             + ("; " + "; ".join(summ["stop_messages"]) if summ.get("stop_messages") else "")
         )
-    elif log.n_rows:
+    elif log.n_rows and "loop_period_s" in c:
         p = c["loop_period_s"][ok]
         if p.size:
             lines.append(
@@ -159,6 +307,18 @@ def summary_lines(log: SessionLog) -> list[str]:
             "note         the last line was cut off (the process died while writing) and is skipped"
         )
     return lines
+
+
+def _num(v: Any) -> float:
+    """A logged number as float; ``null`` (a NaN or infinity when written) reads as NaN."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return float(v)
+    return math.nan
+
+
+def _rate_hz(dt_s: Any) -> float:
+    dt = _num(dt_s)
+    return 1.0 / dt if dt > 0 else math.nan
 
 
 def _figure(log: SessionLog, sim: Any) -> Any:
@@ -229,16 +389,28 @@ def _figure(log: SessionLog, sim: Any) -> Any:
     return fig
 
 
-def write_session_report(out: Path, log: SessionLog, simulate: bool = True) -> None:
-    """Write report.html, metrics.json and figures/ for a session log into ``out``."""
+def write_session_report(
+    out: Path,
+    log: SessionLog,
+    simulate: bool = True,
+    scenario: Scenario | None = None,
+    warnings: Sequence[str] = (),
+) -> None:
+    """Write report.html, metrics.json and figures/ for a session log into ``out``.
+
+    ``scenario`` is the scenario of the metrics and of the simulation (default the
+    log's, see :func:`resolve_scenario`); ``warnings`` are shown in the report and listed
+    in metrics.json.
+    """
     from cadel.sim.metrics import METRICS
 
     out.mkdir(parents=True, exist_ok=True)
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
-    sc = simulation_scenario(log)
+    base = scenario if scenario is not None else log_scenario(log)
+    sc = simulation_scenario(log, base)
     measured = session_metrics(log, sc)
-    sim = simulated_outcome(log) if simulate else None
+    sim = simulated_outcome(log, sc) if simulate else None
     rows = [
         {
             "controller": f"session: {log.header.get('controller') or '-'}",
@@ -256,31 +428,32 @@ def write_session_report(out: Path, log: SessionLog, simulate: bool = True) -> N
         )
     fig_path = save_figure(_figure(log, sim), figs / "session.png")
     payload = {
-        "log": str(log.path),
+        "log": log.path,
         "stop_reason": log.stop_reason,
+        "warnings": list(warnings),
+        "bad_rows": log.bad_rows,
+        "first_bad_line": log.first_bad_line,
         "units": {m.key: {"label": m.label, "unit": m.unit, "frame": m.frame} for m in METRICS},
-        "session": {k: _json(v) for k, v in measured.items()},
-        "simulated": {k: _json(v) for k, v in sim.metrics.items()} if sim is not None else None,
+        "session": measured,
+        "simulated": sim.metrics if sim is not None else None,
     }
-    atomic_write_text(out / "metrics.json", json.dumps(payload, indent=2, allow_nan=False) + "\n")
-    notes = [f"Session log {log.path.name}: {log.stop_reason}."] + [
-        ln for ln in summary_lines(log) if ln.startswith(("mode", "loop", "servo gains", "warning"))
-    ]
+    atomic_write_text(out / "metrics.json", dumps(payload, indent=2) + "\n")
+    notes = (
+        [f"Session log {log.path.name}: {log.stop_reason}."]
+        + [f"warning: {w}" for w in warnings]
+        + [
+            ln
+            for ln in summary_lines(log)
+            if ln.startswith(("mode", "loop", "servo gains", "warning"))
+        ]
+    )
     atomic_write_text(
         out / "report.html",
         html_report(
             title="cadel session report",
-            scenario=log_scenario(log),
+            scenario=base,
             rows=rows,
             figures=[("session vs simulation", fig_path)],
             notes=notes,
         ),
     )
-
-
-def _json(v: Any) -> Any:
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (float, np.floating)):
-        return None if not math.isfinite(float(v)) else float(v)
-    return v

@@ -1,0 +1,426 @@
+"""Issue "Patient safety: six ways a session can move the arm where no monitor looks".
+
+Each test reproduces one failure found by the fault-injection campaign on the code before
+the fix (named in the docstring), with a fault the emulator injects, and checks the
+behaviour a patient needs: a refusal before any torque, or a stop within two control
+periods, with the reason logged.  The emulated servos run the official dynamixel-sdk
+over a pty; the "true" arm is the emulator's plant, independent of what the host
+believes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from dynamixel_sdk import PacketHandler, PortHandler
+
+from cadel.cli.main import cli, main
+from cadel.config import load_scenario
+from cadel.errors import ConfigError
+from cadel.hardware.bus import DynamixelBus
+from cadel.hardware.calibration import Calibration, CalibrationError
+from cadel.hardware.emulator import Emulator, spawn_emulator_process
+from cadel.hardware.log import read_log
+from cadel.hardware.loopstats import PeriodStats
+from cadel.hardware.session import prepare_session, run_session
+
+from hw_helpers import BAUD, open_sdk
+from session_helpers import SHORT, calibrate_emulator, run_on_emulator, short_scenario
+
+
+def _move_arm(emu: Emulator, plan, delta_deg: float) -> None:  # noqa: ANN001
+    """The therapist moves the (torque-off) forearm by ``delta_deg``."""
+    g = plan.model.geometry
+    with emu._lock:
+        a = emu.physics.elbow_angle_rad
+        emu.physics.x[0, 0] += float(g.motor_angle(a + math.radians(delta_deg)) - g.motor_angle(a))
+        emu.physics.x[0, 1] = 0.0
+    emu_t = emu.time_s
+    while emu.time_s < emu_t + 0.01:
+        time.sleep(0.001)
+
+
+def _first_row_after(lg, tick_ms: int) -> int:
+    """The first logged period whose servo Realtime Tick is at or after ``tick_ms``."""
+    ticks = lg.columns["tick_ms_1"].astype(float)
+    idx = np.nonzero(np.isfinite(ticks) & (ticks >= tick_ms))[0]
+    return int(idx[0])
+
+
+# ------------------------------------------------------------------ 1. start pose
+def test_no_calibration_refuses_before_any_torque(tmp_path):
+    """Failure 1: with ``zero_ticks`` empty (the default) the host took the resting pose as
+    0 deg; now a session without a calibration is refused, naming the command."""
+    sc = short_scenario("pwm", "pid-thesis", f'session.calibration_file="{tmp_path / "none.json"}"')
+    plan = prepare_session(sc)
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, coupled=True) as emu:
+        _move_arm(emu, plan, -22.8)
+        with pytest.raises(CalibrationError, match="cadel calibrate"):
+            run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "s.jsonl")
+        assert not emu.servo(1).torque_on and not emu.servo(2).torque_on
+        assert not (tmp_path / "s.jsonl").exists()
+    with pytest.raises(ConfigError, match="cadel calibrate"):
+        prepare_session(short_scenario("pwm", "pid-thesis", "session.zero_ticks=[2048, 2048]"))
+
+
+MOTIONS = {
+    "flex-20": SHORT,
+    "extend-40": "trajectory.segments=[{to_deg=-40.0, duration_s=3.0, pause_s=0.2},{to_deg=0.0, duration_s=3.0}]",
+}
+
+
+SWEEP = [(-25.0, "flex-20"), (-22.8, "flex-20"), (-18.0, "extend-40"), (-15.0, "flex-20"),
+         (15.0, "extend-40"), (20.0, "flex-20"), (22.8, "extend-40"), (25.0, "extend-40")]
+
+
+@pytest.mark.parametrize(("offset_deg", "motion"), SWEEP)
+def test_start_offset_sweep_never_leaves_the_range_of_motion(offset_deg, motion, tmp_path):
+    """The arm rests 15-25 deg away from the calibration pose when the session starts.
+
+    * calibrated, then moved with the servos powered: the turn count is intact, so the
+      host knows the true pose; it homes (up to session.max_homing_deg = 20 deg) or
+      refuses (beyond), and the true elbow stays inside the range of motion throughout;
+    * moved while a servo was power-cycled: the turn count is lost, the session is refused;
+    * never calibrated: refused (test above).
+    """
+    sc = short_scenario("pwm", "pid-thesis", MOTIONS[motion],
+                        "patient.range_of_motion_deg=[-45.0, 45.0]", "session.max_homing_deg=20",
+                        "session.homing_speed_deg_s=20")
+    plan = prepare_session(sc)
+    lo, hi = plan.limits.range_rad
+    cal_file = tmp_path / "cal.json"
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
+        calibrate_emulator(emu, plan, 0.0, path=cal_file)
+        _move_arm(emu, plan, offset_deg)
+        true_alpha: list[float] = []
+        res = run_session(
+            plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "s.jsonl",
+            calibration=Calibration.load(cal_file),
+            progress=lambda p: true_alpha.append(emu.elbow_angle_rad),
+        )
+        lg = read_log(tmp_path / "s.jsonl")
+        c = lg.columns
+        ok = c["ok"] == 1
+        # the host's belief is the truth (within the cable model's 0.5 deg)
+        first = np.nonzero(ok)[0][0]
+        assert math.degrees(c["alpha_rad"][first]) == pytest.approx(
+            math.degrees(plan.model.geometry.zero_elbow_angle_rad) + offset_deg, abs=1.5)
+        if abs(offset_deg) > 20.0:
+            assert res.violation is not None and res.violation.monitor == "range-of-motion"
+            assert "start pose check failed" in res.reason
+            assert set(c["phase"]) <= {"stop"}  # not one motion command
+        else:
+            assert res.completed, res.reason
+            assert "home" in set(c["phase"])
+        assert all(lo - 1e-3 <= a <= hi + 1e-3 for a in true_alpha), (min(true_alpha), max(true_alpha))
+        assert lo <= emu.elbow_angle_rad <= hi
+        # a power cycle of one servo since the calibration: refused, torque stays off
+        emu.power_cycle(2)
+        _move_arm(emu, plan, 3.0)
+        with pytest.raises(CalibrationError, match="servo 2 lost power"):
+            run_session(plan, device=DynamixelBus(emu.port, BAUD),
+                        log_path=tmp_path / "s2.jsonl", calibration=Calibration.load(cal_file))
+        assert not emu.servo(1).torque_on and not emu.servo(2).torque_on
+
+
+def test_the_calibration_file_tracks_the_turn_count_across_sessions(tmp_path):
+    """Two sessions in a row on one calibration file: each torque change re-bases Present
+    Position within one turn; the file follows, so the second session knows the pose."""
+    cal_file = tmp_path / "cal.json"
+    sc = short_scenario("pwm", "pid-thesis", f'session.calibration_file="{cal_file}"')
+    plan = prepare_session(sc)
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
+        calibrate_emulator(emu, plan, 0.0, path=cal_file)
+        for k in range(2):
+            _move_arm(emu, plan, -20.0 if k == 0 else 12.0)  # several output turns
+            truth = math.degrees(emu.elbow_angle_rad)
+            res = run_session(plan, device=DynamixelBus(emu.port, BAUD),
+                              log_path=tmp_path / f"s{k}.jsonl")
+            lg = read_log(tmp_path / f"s{k}.jsonl")
+            assert math.degrees(lg.columns["alpha_rad"][0]) == pytest.approx(truth, abs=0.5)
+            assert res.completed, res.reason
+        # the file was re-based (torque changes) and stays loadable
+        assert Calibration.load(cal_file).updated_utc > Calibration.load(cal_file).created_utc
+
+
+def test_cadel_calibrate_writes_a_file_and_refuses_a_pose_that_does_not_repeat(tmp_path):
+    cal_file = tmp_path / "cal.json"
+    sc = short_scenario()
+    plan = prepare_session(sc)
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, coupled=True) as emu:
+        args = ["calibrate", "--port", emu.port, "--baud", str(BAUD), "--elbow-deg", "0",
+                "--out", str(cal_file), "--yes"]
+        r = CliRunner().invoke(cli, args)
+        assert r.exit_code == 0, r.output
+        d = json.loads(cal_file.read_text())
+        assert d["format"] == "cadel-calibration/1" and len(d["servos"]) == 2
+        _move_arm(emu, plan, -10.0)  # the therapist claims 0 deg but the arm is at -10
+        assert main(args) == 2
+        _move_arm(emu, plan, 10.0)
+        assert main(args) == 0
+    assert main(["calibrate", "--elbow-deg", "0", "--yes"]) == 2  # no port: one line
+
+
+def test_reversed_motor_leads_are_refused_while_the_start_pose_is_held(tmp_path):
+    """A servo wired with swapped leads fights the other: the settle phase sees the pose
+    drift or an implausible holding effort and stops before any motion."""
+    def inject(emu, plan):  # noqa: ANN001
+        pass
+
+    sc = short_scenario("pwm", "pid-thesis", "session.settle_s=0.5")
+    plan = prepare_session(sc)
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
+        cal = calibrate_emulator(emu, plan)
+        emu.reverse_leads(2)
+        res = run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "r.jsonl",
+                          calibration=cal)
+        assert res.violation is not None and res.violation.monitor == "start-pose", res.reason
+        lg = read_log(tmp_path / "r.jsonl")
+        assert "cycle" not in set(lg.columns["phase"]) and "home" not in set(lg.columns["phase"])
+        assert abs(math.degrees(emu.elbow_angle_rad)) < 5.0
+
+
+def test_a_correct_start_has_a_plausible_holding_effort(tmp_path):
+    out = run_on_emulator(short_scenario(), tmp_path / "ok.jsonl")
+    assert out.result.completed, out.result.reason
+    assert out.log.events_named("start-pose-checked")
+
+
+# ------------------------------------------------------------------ 2. torque off verified
+def _cli_run(emu: Emulator, plan, tmp_path: Path, *extra: str):  # noqa: ANN001
+    cal_file = tmp_path / "cal.json"
+    calibrate_emulator(emu, plan, path=cal_file)
+    args = ["run", "--port", emu.port, "--baud", str(BAUD), "--log", str(tmp_path / "c.jsonl"),
+            "--set", SHORT, "--set", "session.rate_hz=100",
+            "--set", 'session.safety.disabled_monitors=["overrun"]',
+            "--set", f'session.calibration_file="{cal_file}"', "--set", "session.stop_duration_s=0.05",
+            *[a for e in extra for a in ("--set", e)]]
+    return args
+
+
+def test_stuck_torque_is_named_by_the_cli_and_the_log(tmp_path, capfd):
+    """Failure 2: a servo that acknowledges torque-off but stays powered kept its last Goal
+    PWM and the CLI printed "motors: torque-off".  Now: a zero command first, the
+    watchdog left armed, torque read back; the final line and exit status 3 name it."""
+    import os
+    import threading
+
+    sc = short_scenario()
+    plan = prepare_session(sc)
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
+        args = _cli_run(emu, plan, tmp_path)
+        # a welded output stage: it will not obey the torque-off, nor Goal PWM 0
+        emu.stick_torque(2, reads_back="on", obeys_goal_pwm=False)
+
+        def stop_mid_flexion() -> None:  # the operator stops the session (SIGTERM)
+            log = tmp_path / "c.jsonl"
+            end = time.monotonic() + 60
+            while time.monotonic() < end:
+                if log.exists() and sum('"cycle"' in ln for ln in log.read_text().splitlines()) > 100:
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    return
+                time.sleep(0.01)
+
+        threading.Thread(target=stop_mid_flexion, daemon=True).start()
+        code = main(args)
+        out, err = capfd.readouterr()
+        assert code == 3, (out, err)
+        last = [ln for ln in err.strip().splitlines() if ln][-1]
+        assert last.startswith("error: DANGER: servo 2 did not confirm the torque-off"), last
+        assert "motors: torque-off NOT confirmed by servo 2" in out
+        assert "motors: torque-off\n" not in out
+        lg = read_log(tmp_path / "c.jsonl")
+        ev = lg.events_named("stop-not-confirmed")
+        assert ev and ev[0]["servos"] == [2]
+        after = lg.columns["phase"] == "after-stop"
+        assert after.sum() >= 5
+        # the log records servo 2 still moving after the stop (it drags the arm on)
+        assert np.median(np.abs(lg.columns["omega_rad_s_2"][after])) > 0.1
+        assert abs(lg.columns["theta_rad_2"][after][-1] - lg.columns["theta_rad_2"][after][0]) > 0.01
+        assert lg.end["summary"]["stop_confirmed"] is False
+        # servo 1 confirmed: it is off; servo 2 keeps its watchdog armed
+        assert not emu.servo(1).torque_on
+        assert emu.servo(2)["bus_watchdog"] != 0
+
+
+def test_a_pwm_mode_stop_leaves_goal_pwm_at_zero(tmp_path):
+    """Also: Goal PWM was left at the last command (885 after a hardware error)."""
+    out = run_on_emulator(
+        short_scenario("pwm", "pid-thesis", "session.pwm_limit=0.2",
+                       "session.safety.max_tracking_error_deg=2"),
+        tmp_path / "g.jsonl")
+    assert out.result.violation is not None
+    for i in (1, 2):
+        assert out.emu.servo(i)["goal_pwm"] == 0
+
+
+# ------------------------------------------------------------------ 3. torque lost
+@pytest.mark.parametrize("reads_back", ["off", "on"])
+def test_a_servo_losing_torque_mid_motion_stops_the_session_within_two_periods(reads_back, tmp_path):
+    """Failure 3: servo 2 at duty 0 while commanded for 417-474 periods went unnoticed (the
+    cables keep the shafts together).  Torque Enable is in the feedback block and Present
+    PWM is compared with the command."""
+    mark: dict[str, int] = {}
+
+    def inject(emu, plan):  # noqa: ANN001
+        mark["tick"] = int(emu.time_s * 1e3) % 32768
+        emu.lose_torque(2, reads_back=reads_back)
+
+    out = run_on_emulator(short_scenario(), tmp_path / "t.jsonl", inject=inject, at_s=1.0)
+    res, lg = out.result, out.log
+    assert res.violation is not None and res.violation.monitor == "torque", res.reason
+    assert "servo 2" in res.reason
+    det = int(lg.events_named("safety-stop")[0]["period"])
+    first = _first_row_after(lg, mark["tick"])
+    assert det - first + 1 <= 2, (first, det)
+
+
+# ------------------------------------------------------------------ 4. bus lost
+def test_a_lost_bus_is_a_communication_stop_with_an_end_event(tmp_path, capfd):
+    """Failure 4: serial.SerialException was not caught: a traceback, no end event."""
+    sc = short_scenario()
+    plan = prepare_session(sc)
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
+        args = _cli_run(emu, plan, tmp_path)
+        import threading
+
+        def unplug_later() -> None:
+            end = time.monotonic() + 60
+            log = tmp_path / "c.jsonl"
+            while time.monotonic() < end:
+                if log.exists() and log.read_text().count("\n") > 80:
+                    emu.unplug()
+                    return
+                time.sleep(0.01)
+
+        threading.Thread(target=unplug_later, daemon=True).start()
+        code = main(args)
+        out, err = capfd.readouterr()
+        assert code == 2, (out, err)
+        assert "Traceback" not in out + err
+        last = [ln for ln in err.strip().splitlines() if ln][-1]
+        assert last.startswith("error: safety stop (communication)"), last
+        lg = read_log(tmp_path / "c.jsonl")
+        assert lg.complete and lg.end["monitor"] == "communication"
+        stops = lg.events_named("safety-stop")
+        assert stops and "serial port" in stops[0]["reason"]
+        # detected in the first period after the unplug
+        bad = np.nonzero(lg.columns["ok"] == 0)[0]
+        assert int(stops[0]["period"]) == int(bad[0])
+
+
+# ------------------------------------------------------------------ 5. SIGTERM / SIGHUP
+def _run_process(port: str, log: Path, cal: Path) -> subprocess.Popen[str]:
+    args = [sys.executable, "-m", "cadel.cli.main", "run", "--port", port, "--log", str(log),
+            "--set", "trajectory.segments=[{to_deg=30.0, duration_s=8.0}]",
+            "--set", "session.rate_hz=100",
+            "--set", 'session.safety.disabled_monitors=["overrun"]',
+            "--set", f'session.calibration_file="{cal}"']
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_rows(log: Path, n: int, proc: subprocess.Popen[str], timeout_s: float = 90.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if log.exists() and log.read_text().count("\n") > n:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"the session did not log {n} rows in {timeout_s} s")
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+def test_sigterm_and_sighup_stop_like_ctrl_c(sig, tmp_path):
+    """Failure 5: no handler: no torque-off, no end event, the servos stopped only by
+    their watchdog."""
+    emu, port = spawn_emulator_process((1, 2), baud=BAUD, wire_timing=True, coupled=True)
+    cal = tmp_path / "cal.json"
+    try:
+        r = subprocess.run([sys.executable, "-m", "cadel.cli.main", "calibrate", "--port", port,
+                            "--elbow-deg", "0", "--yes", "--out", str(cal)],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        log = tmp_path / "s.jsonl"
+        run = _run_process(port, log, cal)
+        _wait_rows(log, 120, run)
+        run.send_signal(getattr(signal, sig))
+        out, err = run.communicate(timeout=60)
+        assert run.returncode == 128 + int(getattr(signal, sig)), (out, err)
+        assert f"stopped by {sig}" in err and "Traceback" not in err
+        lg = read_log(log)
+        assert lg.complete and sig in lg.stop_reason
+        assert lg.events_named("interrupt")[0]["signal"] == sig
+        assert "stop" in set(lg.columns["phase"])
+        assert lg.end["summary"]["torque_on"] == [False, False]
+        assert lg.end["summary"]["stop_confirmed"] is True
+        p = PortHandler(port)
+        assert p.setBaudRate(BAUD)
+        ph = PacketHandler(2.0)
+        for i in (1, 2):
+            te, res, _ = ph.read1ByteTxRx(p, i, 64)
+            assert res == 0 and te == 0
+        p.closePort()
+    finally:
+        emu.send_signal(signal.SIGINT)
+        emu.wait(timeout=10)
+
+
+# ------------------------------------------------------------------ 6. inputs first
+def test_inputs_are_checked_before_the_torque_goes_on(tmp_path):
+    """Failure 6: an existing --log, an unwritable --log, rate_hz = 1e-300 and 0.2 all
+    turned the torque on first."""
+    existing = tmp_path / "old.jsonl"
+    existing.write_text("keep me\n")
+    sc = short_scenario()
+    plan = prepare_session(sc)
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, coupled=True) as emu:
+        cal = calibrate_emulator(emu, plan)
+        seen = emu.packets_received
+        for path, match in ((existing, "exists"), (Path("/proc/nope/x.jsonl"), "cannot be written")):
+            with pytest.raises(ConfigError, match=match):
+                run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=path, calibration=cal)
+        assert emu.packets_received == seen  # not one byte reached the servos
+        assert existing.read_text() == "keep me\n"
+    for rate in ("1e-300", "0.2"):
+        with pytest.raises(ConfigError, match="session.rate_hz"):
+            load_scenario(overrides=[f"session.rate_hz={rate}"])
+    with pytest.raises(ConfigError, match="session.watchdog_s"):
+        load_scenario(overrides=["session.watchdog_s=true"])
+
+
+def test_cli_refuses_an_existing_log_without_a_traceback(tmp_path, capfd):
+    existing = tmp_path / "old.jsonl"
+    existing.write_text("x\n")
+    assert main(["run", "--log", str(existing)]) == 2
+    err = capfd.readouterr().err
+    assert "exists" in err and "Traceback" not in err
+
+
+# ------------------------------------------------------------------ also
+def test_period_statistics_are_constant_memory_and_match_numpy():
+    rng = np.random.default_rng(1)
+    x = 0.01 * np.exp(rng.normal(0, 0.3, 200_000))
+    st = PeriodStats()
+    size0 = st._hist.nbytes
+    for v in x:
+        st.add(float(v))
+    assert st._hist.nbytes == size0 and not hasattr(st, "periods")
+    assert st.quantile(0.5) == pytest.approx(np.median(x), rel=0.006)
+    assert st.quantile(0.99) == pytest.approx(np.percentile(x, 99), rel=0.006)
+    assert st.max_s == x.max() and st.count == x.size
+    assert PeriodStats().summary()["loop_period_median_s"] is None
+
+
+def test_disabled_monitors_are_logged_and_printed(tmp_path):
+    out = run_on_emulator(short_scenario(), tmp_path / "d.jsonl")
+    assert out.log.header["disabled_monitors"] == ["overrun"]
+    assert out.log.events_named("monitors-disabled")[0]["monitors"] == ["overrun"]
