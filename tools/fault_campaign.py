@@ -44,7 +44,7 @@ from cadel.hardware.bus import DynamixelBus
 from cadel.hardware.calibration import calibrate_bus
 from cadel.hardware.emulator import Emulator
 from cadel.hardware.log import read_log
-from cadel.hardware.session import prepare_session
+from cadel.hardware.session import max_passive_speed_rad_s, prepare_session
 
 BAUD = 1_000_000
 RATE_HZ = 100.0
@@ -128,8 +128,9 @@ CASES: tuple[Case, ...] = (
     Case("push", "arm pushed 25 deg by the patient", _push(-25.0),
          extra=("patient.range_of_motion_deg=[-10.0, 35.0]", "session.safety.range_margin_deg=0.5")),
     Case("runaway", "runaway (shaft kept at 40 rad/s)", _spin),
-    Case("late", "an answer 80 ms late", lambda e, p, pl: e.delay_responses(0.08, 1, 2),
-         extra=("session.safety.disabled_monitors=[]", "session.safety.overrun_factor=5")),
+    Case("late", "a slow bus: answers 30 ms late (overrun limit 3 periods)",
+         lambda e, p, pl: e.delay_responses(0.03, 50, 2),
+         extra=("session.safety.disabled_monitors=[]", "session.safety.overrun_factor=3")),
     Case("torque-lost", "torque lost mid-motion, reads 0 (servo 2)",
          lambda e, p, pl: e.lose_torque(2, reads_back="off")),
     Case("dead-output", "dead output stage, Torque Enable reads 1 (servo 2)",
@@ -137,8 +138,8 @@ CASES: tuple[Case, ...] = (
     Case("power-cycle", "servo 2 power-cycled mid-motion", lambda e, p, pl: e.power_cycle(2)),
     Case("stuck", "stuck torque, obeys Goal PWM 0 (servo 2), then SIGTERM", _signal("SIGTERM"),
          before=lambda e, pl: e.stick_torque(2, reads_back="on")),
-    Case("welded", "stuck torque, welded output (servo 2), then SIGTERM", _signal("SIGTERM"),
-         before=lambda e, pl: e.stick_torque(2, reads_back="on", obeys_goal_pwm=False)),
+    Case("welded", "output stage welded mid-motion, ignores everything (servo 2)",
+         lambda e, p, pl: e.stick_torque(2, reads_back="on", obeys_goal_pwm=False)),
     Case("leads", "reversed motor leads (servo 2), wired so at start", None,
          before=lambda e, pl: e.reverse_leads(2)),
     Case("bus-lost", "bus lost (USB adapter unplugged)", lambda e, p, pl: e.unplug()),
@@ -201,15 +202,27 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
         while emu.time_s < t0 + 0.3:
             time.sleep(0.005)
         servos = []
+        passive = max_passive_speed_rad_s(plan.model)
         for i in (1, 2):
             s = emu.servo(i)
             v = abs(s.reading.speed_rad_s)
             state = "TORQUE ON" if s.torque_on else "off"
-            move = f"moving {v:.1f} rad/s" if v > 0.05 else "still"
+            if v <= 0.05:
+                move = "still"
+            elif v <= passive and not s.pwm_out:
+                move = f"undriven, arm sagging {v:.1f} rad/s"
+            else:
+                move = f"DRIVEN, moving {v:.1f} rad/s"
             wd = ", watchdog tripped" if s.mem[98] == 0xFF else ""
             servos.append(f"{i}: {state}, {move}{wd}")
     lg = read_log(log)
     c = lg.columns
+    after = c["phase"] == "after-stop" if lg.n_rows else np.zeros(0, dtype=bool)
+    if after.any():
+        for i in (1, 2):
+            w = np.abs(c[f"omega_rad_s_{i}"][after].astype(float))
+            if np.nanmax(w) > passive:
+                servos.append(f"log: servo {i} driven at up to {np.nanmax(w):.1f} rad/s after the stop")
     lost = "?"
     if lg.n_rows:
         contiguous = bool(np.array_equal(c["period"], np.arange(lg.n_rows)))
@@ -222,10 +235,11 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
             lost = str(max(0, int(round((t_inject_ms - last) / dt_ms)) - 1)) if contiguous else "gap"
     first = None
     if t_inject_ms is not None and lg.n_rows:
+        # the first period after the fault: the one after the last good reading before it
+        # (rows whose reading failed carry no tick)
         ticks = c["tick_ms_1"].astype(float)
-        idx = np.nonzero(np.isfinite(ticks) & (ticks >= t_inject_ms % 32768))[0]
-        # the rows after the fault whose reading failed have no tick: take the row count
-        first = int(idx[0]) if idx.size else None
+        idx = np.nonzero(np.isfinite(ticks) & (ticks < t_inject_ms % 32768))[0]
+        first = int(idx[-1]) + 1 if idx.size else None
     stops = lg.events_named("safety-stop")
     inter = lg.events_named("interrupt")
     unconf = lg.events_named("stop-not-confirmed")
@@ -244,9 +258,8 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
         periods = (f"{math.ceil((trip_ms - t_inject_ms) / dt_ms)} (watchdog {plan.scenario.session.watchdog_s:g} s)"
                    if trip_ms is not None and t_inject_ms is not None else "?")
     elif det is not None and first is not None:
-        # rows without a reading (failed transactions) have no tick: count from the row
-        # after the last good one before the fault
-        periods = str(det - first + 1)
+        n = det - first + 1
+        periods = str(n) if n >= 1 else "<1 (within the period under way)"
     elif det is not None and t_inject_ms is not None:
         periods = "1 (no reading after the fault)"
         ok_rows = np.nonzero(c["ok"] == 1)[0]

@@ -207,30 +207,33 @@ def _cli_run(emu: Emulator, plan, tmp_path: Path, *extra: str):  # noqa: ANN001
     return args
 
 
-def test_stuck_torque_is_named_by_the_cli_and_the_log(tmp_path, capfd):
-    """Failure 2: a servo that acknowledges torque-off but stays powered kept its last Goal
-    PWM and the CLI printed "motors: torque-off".  Now: a zero command first, the
-    watchdog left armed, torque read back; the final line and exit status 3 name it."""
-    import os
+def _when_cycle_rows(tmp_path: Path, n: int, action) -> None:  # noqa: ANN001
+    """Run ``action()`` in a thread once the CLI's log holds ``n`` rows of the cycle."""
     import threading
 
+    def wait() -> None:
+        log = tmp_path / "c.jsonl"
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            if log.exists() and sum('"cycle"' in ln for ln in log.read_text().splitlines()) > n:
+                action()
+                return
+            time.sleep(0.005)
+
+    threading.Thread(target=wait, daemon=True).start()
+
+
+def test_stuck_torque_is_named_by_the_cli_and_the_log(tmp_path, capfd):
+    """Failure 2: a servo that acknowledges torque-off but stays powered kept its last Goal
+    PWM and the CLI printed "motors: torque-off".  Here servo 2's output stage welds mid-
+    flexion: the torque monitor sees it disobey; the stop (zero command, torque-off read
+    back, watchdog left armed) cannot stop it, and the final line and exit status 3 say so."""
     sc = short_scenario()
     plan = prepare_session(sc)
     with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
         args = _cli_run(emu, plan, tmp_path)
-        # a welded output stage: it will not obey the torque-off, nor Goal PWM 0
-        emu.stick_torque(2, reads_back="on", obeys_goal_pwm=False)
-
-        def stop_mid_flexion() -> None:  # the operator stops the session (SIGTERM)
-            log = tmp_path / "c.jsonl"
-            end = time.monotonic() + 60
-            while time.monotonic() < end:
-                if log.exists() and sum('"cycle"' in ln for ln in log.read_text().splitlines()) > 100:
-                    os.kill(os.getpid(), signal.SIGTERM)
-                    return
-                time.sleep(0.01)
-
-        threading.Thread(target=stop_mid_flexion, daemon=True).start()
+        _when_cycle_rows(tmp_path, 100, lambda: emu.stick_torque(2, reads_back="on",
+                                                                   obeys_goal_pwm=False))
         code = main(args)
         out, err = capfd.readouterr()
         assert code == 3, (out, err)
@@ -239,17 +242,43 @@ def test_stuck_torque_is_named_by_the_cli_and_the_log(tmp_path, capfd):
         assert "motors: torque-off NOT confirmed by servo 2" in out
         assert "motors: torque-off\n" not in out
         lg = read_log(tmp_path / "c.jsonl")
+        assert lg.events_named("safety-stop")[0]["monitor"] == "torque"
         ev = lg.events_named("stop-not-confirmed")
         assert ev and ev[0]["servos"] == [2]
         after = lg.columns["phase"] == "after-stop"
         assert after.sum() >= 5
-        # the log records servo 2 still moving after the stop (it drags the arm on)
-        assert np.median(np.abs(lg.columns["omega_rad_s_2"][after])) > 0.1
-        assert abs(lg.columns["theta_rad_2"][after][-1] - lg.columns["theta_rad_2"][after][0]) > 0.01
+        # the log records servo 2 still driven after the stop, faster than the arm can
+        # move by itself with the torque off
+        from cadel.hardware.session import max_passive_speed_rad_s
+
+        w = np.abs(lg.columns["omega_rad_s_2"][after])
+        assert np.median(w) > max_passive_speed_rad_s(plan.model), w
+        assert "still moving" in " ".join(ev[0]["messages"])
         assert lg.end["summary"]["stop_confirmed"] is False
         # servo 1 confirmed: it is off; servo 2 keeps its watchdog armed
         assert not emu.servo(1).torque_on
-        assert emu.servo(2)["bus_watchdog"] != 0
+        assert emu.servo(2)["bus_watchdog"] not in (0,)
+
+
+def test_a_servo_ignoring_torque_off_is_named_even_when_goal_pwm_stops_it(tmp_path, capfd):
+    """The campaign's case: acknowledged, Torque Enable still 1, last Goal PWM kept.  The
+    zero command stops the motion; the servo is still named and the exit status is 3."""
+    import os
+
+    sc = short_scenario()
+    plan = prepare_session(sc)
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
+        args = _cli_run(emu, plan, tmp_path)
+        emu.stick_torque(2, reads_back="on")
+        _when_cycle_rows(tmp_path, 100, lambda: os.kill(os.getpid(), signal.SIGTERM))
+        code = main(args)
+        out, err = capfd.readouterr()
+        assert code == 3, (out, err)
+        assert "servo 2 did NOT turn its torque off" in err
+        assert emu.servo(2)["goal_pwm"] == 0 and emu.servo(2).torque_on
+        lg = read_log(tmp_path / "c.jsonl")
+        assert lg.events_named("interrupt")[0]["signal"] == "SIGTERM"
+        assert lg.events_named("stop-not-confirmed")[0]["servos"] == [2]
 
 
 def test_a_pwm_mode_stop_leaves_goal_pwm_at_zero(tmp_path):

@@ -112,7 +112,8 @@ def test_monitor_stops_the_session(monitor, tmp_path):
     assert np.array_equal(c["period"][: det + 1], np.arange(det + 1))
     ok = c["ok"][before]
     if monitor == "communication":
-        assert np.all(ok[: det - 3] == 1) and np.all(c["ok"][det - 2 : det + 1] == 0)
+        n = sc.session.safety.max_failed_transactions
+        assert np.all(ok[: det - n] == 1) and np.all(c["ok"][det - n + 1 : det + 1] == 0)
     else:
         assert np.all(ok == 1)
     assert np.all(np.isfinite(c["theta_rad_1"][before][ok == 1]))

@@ -96,6 +96,11 @@ def run(
         )
         for line in plan.gains.lines() if plan.gains else []:
             console.print(f"  servo PID gains: {line}")
+        if plan.limits.disabled:
+            err_console.print(
+                f"[bold yellow]warning:[/] safety monitors disabled on purpose "
+                f"(session.safety.disabled_monitors): {', '.join(sorted(plan.limits.disabled))}"
+            )
         for w in info.warnings:
             err_console.print(f"[bold yellow]warning:[/] {w}")
 

@@ -242,7 +242,7 @@ class SessionSafetySection(_Section):
     max_temperature_c: StrictFloat = Field(65.0, gt=0, le=72)
     #: Consecutive failed bus transactions that count as a communication failure.  At
     #: most 10 (0.1 s at 100 Hz): the bus is the host's only way to stop the motors.
-    max_failed_transactions: StrictInt = Field(3, ge=1, le=10)
+    max_failed_transactions: StrictInt = Field(2, ge=1, le=10)
     #: A control period longer than this multiple of the nominal period is an overrun.
     #: At most 20, and overrun_factor / session.rate_hz < session.watchdog_s (checked in
     #: SessionSection): an overrun longer than the bus watchdog is already a watchdog stop.

@@ -611,27 +611,39 @@ class DynamixelBus:
             except BusError as err:
                 msgs.append(f"servo {dxl_id}: {err}")
         velocity = self._watch(s, torque, hold)
-        moving = [
-            v is not None and abs(v) > max_passive_speed_rad_s for v in velocity
-        ]
-        confirmed = [
-            (t is True) if hold else (t is False) for t in torque
-        ]
+        for k, dxl_id in enumerate(s.ids):  # one more try for a servo that did not answer
+            if torque[k] is None:
+                try:
+                    if not hold:
+                        self._write_rebasing(dxl_id, "torque_enable", 0)
+                    torque[k] = bool(self._read(dxl_id, "torque_enable"))
+                    msgs.append(f"servo {dxl_id} answered the second attempt")
+                except BusError:
+                    pass
+        fast = [v is not None and abs(v) > max_passive_speed_rad_s for v in velocity]
+        confirmed = [(t is True) if hold else (t is False) for t in torque]
+        # the shafts are tied by the cables: a servo that refused drags the others, so
+        # those that confirmed are only blamed for the motion when none refused
+        refused = any(not c and t is not None for c, t in zip(confirmed, torque, strict=True))
+        moving = [f and (not confirmed[k] or not refused) for k, f in enumerate(fast)]
         for k, dxl_id in enumerate(s.ids):
             if not confirmed[k]:
                 if torque[k] is None:
-                    msgs.append(f"servo {dxl_id} did not confirm {'hold' if hold else 'torque-off'} (no answer); its bus watchdog stops it")
+                    msgs.append(f"servo {dxl_id} did not confirm {'hold' if hold else 'torque-off'} "
+                                "(no answer); its bus watchdog stops it")
                     self._last_resort(dxl_id)
                 elif hold:
                     msgs.append(f"servo {dxl_id} cannot hold: its torque stays off (hardware error latched)")
                 else:
-                    msgs.append(f"servo {dxl_id} did NOT turn its torque off (Torque Enable still reads 1); its bus watchdog stays armed")
-            if moving[k]:
+                    msgs.append(f"servo {dxl_id} did NOT turn its torque off (Torque Enable still "
+                                "reads 1); its bus watchdog stays armed")
+            if fast[k]:
+                how = "" if moving[k] else " (dragged through the cables by the servo that did not stop)"
                 msgs.append(
-                    f"servo {dxl_id} is still moving at {velocity[k]:.2f} rad/s after the stop "
-                    f"(more than the {max_passive_speed_rad_s:.2f} rad/s the arm reaches by itself)"
+                    f"servo {dxl_id} is still moving at {velocity[k]:.2f} rad/s after the stop, more "
+                    f"than the {max_passive_speed_rad_s:.2f} rad/s the arm reaches by itself{how}"
                 )
-        if not hold and all(confirmed) and not any(moving):
+        if not hold and all(confirmed) and not any(fast):
             for dxl_id in s.ids:  # every servo confirmed: the watchdog may be disarmed
                 try:
                     self._write(dxl_id, "bus_watchdog", 0)
@@ -645,7 +657,7 @@ class DynamixelBus:
             confirmed=tuple(c and not m for c, m in zip(confirmed, moving, strict=True)),
             velocity_rad_s=tuple(velocity),
             ids=tuple(s.ids),
-            unreachable=tuple(t is None and velocity[k] is None for k, t in enumerate(torque)),
+            unreachable=tuple(t is None and not moving[k] for k, t in enumerate(torque)),
         )
 
     def _watch(self, s: DeviceSetup, torque: list[bool | None], hold: bool) -> list[float | None]:

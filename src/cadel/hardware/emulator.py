@@ -337,9 +337,9 @@ class Emulator:
         reads_back : {"on", "off"}
             What Torque Enable reads after the host wrote 0.
         obeys_goal_pwm : bool
-            False: a welded output stage: the first torque-off attempt freezes the output
-            at its present value, and neither Goal PWM nor the bus watchdog changes it
-            any more (only :meth:`power_cycle`, i.e. cutting the power, ends it).
+            False: a welded output stage: the output freezes now, at its present value,
+            and neither Goal PWM, nor the torque-off, nor the bus watchdog changes it any
+            more (only :meth:`power_cycle`, i.e. cutting the power, ends it).
         stuck : bool
             True: inject the fault; False: repair it.  Repairing does not replay an
             ignored write: a servo that still reads Torque Enable = 1 keeps driving until
@@ -356,6 +356,7 @@ class Emulator:
             s = self.servo(servo_id)
             s.stick_torque(mode if stuck else None)
             s.output.welded = bool(stuck and not obeys_goal_pwm)
+            s.output.welded_pwm = s.pwm_out if s.output.welded else None
 
     def lose_torque(self, servo_id: int, reads_back: str = "off", lost: bool = True) -> None:
         """Make a servo's output stage deliver 0 V from now on (or, ``lost=False``, recover).

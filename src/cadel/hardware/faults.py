@@ -99,11 +99,11 @@ class OutputFaults:
         Output [PWM counts] a stuck-``"off"`` stage keeps applying while the firmware
         believes torque is off; None while the output follows the firmware.
     welded : bool
-        With ``torque_stuck``: the first torque-off attempt freezes the output stage at
-        its present output (a welded H-bridge, a hung driver): from then on nothing the
-        host writes (Goal PWM, watchdog) changes it; only a power cycle ends it.
+        With ``torque_stuck``: the output stage froze at its output of the moment the
+        fault struck (a welded H-bridge, a hung driver): nothing the host writes (Goal
+        PWM, torque-off, watchdog) changes it; only a power cycle ends it.
     welded_pwm : float or None
-        The frozen output [PWM counts] once a welded stage has frozen.
+        The frozen output [PWM counts].
     """
 
     torque_stuck: str | None = None

@@ -320,8 +320,6 @@ class EmulatedServo:
     def _on_written(self, name: str, old: int, now_s: float) -> None:
         new = self[name]
         if name == "torque_enable":
-            if old and not new and self.output.welded and self.output.torque_stuck:
-                self.output.welded_pwm = self.pwm_out  # frozen from now on
             if old and self.output.torque_stuck == "on":
                 self["torque_enable"] = 1  # acknowledged, never applied (injected fault)
                 return

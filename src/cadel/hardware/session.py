@@ -712,13 +712,15 @@ def max_passive_speed_rad_s(model: DeviceModel) -> float:
 
     Gravity's largest load on a motor over the range of motion against the motor's
     viscous friction alone (open-circuit armature: no back-emf braking), with a factor
-    1.5 and 0.2 rad/s of margin.  A stopped servo moving faster is still being driven.
+    1.25 and 0.1 rad/s of margin (about 1.3 rad/s for the default device; the emulated
+    servo, braked at 0 V, sags at about 0.3 rad/s).  A stopped servo moving faster is
+    still being driven.
     """
     lo, hi = model.range_of_motion_rad
     a = np.linspace(lo, hi, 121)
     tau = float(np.max(np.abs(model.motor_load_torque(a))))
     fm = max(model.motor.friction_nm_s_per_rad, 1e-6)
-    return 1.5 * tau / fm + 0.2
+    return 1.25 * tau / fm + 0.1
 
 
 def run_session(
