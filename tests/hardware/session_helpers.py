@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -107,3 +110,33 @@ def run_on_emulator(
         if inject is not None:
             assert fired, "the fault was never injected (the session ended first)"
     return Outcome(res, read_log(log_path), emu, back)
+
+
+def calibrate_cli(port: str, path: Path) -> Path:
+    """``cadel calibrate`` in its own process, the emulated arm at its start pose (0 deg)."""
+    r = subprocess.run([sys.executable, "-m", "cadel.cli.main", "calibrate", "--port", port,
+                        "--elbow-deg", "0", "--yes", "--out", str(path)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return path
+
+
+def start_cli_run(port: str, log: Path, cal: Path, *extra: str) -> subprocess.Popen[str]:
+    """``cadel run --port`` in its own process: an 8 s flexion at 100 Hz, overrun off."""
+    args = [sys.executable, "-m", "cadel.cli.main", "run", "--port", port, "--log", str(log),
+            "--set", "trajectory.segments=[{to_deg=30.0, duration_s=8.0}]",
+            "--set", f'session.calibration_file="{cal}"',
+            "--set", "session.rate_hz=100",
+            "--set", 'session.safety.disabled_monitors=["overrun"]', *extra]
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_rows(log: Path, n: int, proc: subprocess.Popen[str], timeout_s: float = 90.0) -> None:
+    """Wait until the log holds more than ``n`` lines (the process must keep running)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if log.exists() and log.read_text().count("\n") > n:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"the session did not log {n} rows in {timeout_s} s")

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -18,7 +16,7 @@ from cadel.errors import ConfigError
 from cadel.hardware.emulator import spawn_emulator_process
 from cadel.hardware.log import LogWriter, log_columns, read_log
 
-from session_helpers import SHORT
+from session_helpers import SHORT, calibrate_cli, start_cli_run, wait_rows
 
 
 def _writer(path, **kw):
@@ -98,48 +96,11 @@ def _start_emulator():
     return spawn_emulator_process((1, 2), baud=1_000_000, wire_timing=True, coupled=True)
 
 
-def _calibrate(port, log):
-    """``cadel calibrate`` of the emulated arm at its start pose (0 deg); returns the file."""
-    cal = log.with_suffix(".calibration.json")
-    r = subprocess.run([sys.executable, "-m", "cadel.cli.main", "calibrate", "--port", port,
-                        "--elbow-deg", "0", "--yes", "--out", str(cal)],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    return cal
-
-
 def _start_run(port, log, *extra):
-    cal = _calibrate(port, log)
-    args = [
-        sys.executable,
-        "-m",
-        "cadel.cli.main",
-        "run",
-        "--port",
-        port,
-        "--log",
-        str(log),
-        "--set",
-        "trajectory.segments=[{to_deg=30.0, duration_s=8.0}]",
-        "--set",
-        f'session.calibration_file="{cal}"',
-        "--set",
-        "session.rate_hz=100",
-        "--set",
-        'session.safety.disabled_monitors=["overrun"]',
-        *extra,
-    ]
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return start_cli_run(port, log, calibrate_cli(port, log.with_suffix(".calibration.json")), *extra)
 
 
-def _wait_rows(log, n, proc, timeout_s=60.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if log.exists() and log.read_text().count("\n") > n:
-            return
-        assert proc.poll() is None, proc.communicate()
-        time.sleep(0.05)
-    raise AssertionError(f"the session did not log {n} rows in {timeout_s} s")
+_wait_rows = wait_rows
 
 
 def test_sigkill_leaves_a_readable_log_and_the_watchdog_stops_the_servos(tmp_path):

@@ -310,8 +310,9 @@ class SessionSection(_Section):
     baud: StrictInt = 1_000_000
     #: Servo IDs, one per motor, in the order of device.motor_mounting.
     ids: tuple[StrictInt, ...] = (1, 2)
-    #: Present Position [tick] of each servo at motor angle 0 (the elbow at
-    #: device.cable.zero_elbow_angle_deg); [] = the position read at the session start.
+    #: Kept for old scenario files; must stay []: fixed ticks cannot establish the elbow
+    #: angle (the turn count is lost at power-off), ``cadel run`` refuses a non-empty
+    #: list and points to ``cadel calibrate``.
     zero_ticks: tuple[StrictInt, ...] = ()
     #: The homing calibration written by ``cadel calibrate``; a session refuses to start
     #: without a valid one.

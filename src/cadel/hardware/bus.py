@@ -607,6 +607,8 @@ class DynamixelBus:
                     self._write(dxl_id, "bus_watchdog", 0)
                     self._write(dxl_id, "goal_position", self._read(dxl_id, "present_position"))
                     self._write_rebasing(dxl_id, "torque_enable", 1)
+                    # the torque change re-based Present Position: the goal in that frame
+                    self._write(dxl_id, "goal_position", self._read(dxl_id, "present_position"))
                 torque[k] = bool(self._read(dxl_id, "torque_enable"))
             except BusError as err:
                 msgs.append(f"servo {dxl_id}: {err}")

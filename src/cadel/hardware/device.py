@@ -57,8 +57,9 @@ class DeviceSetup:
     position_gains : dict of str to int or None
         Position PID table values for ``"position-stream"`` (``position_p_gain`` ...);
         None keeps the servo's defaults.
-    zero_ticks : tuple of int
-        Present Position at motor angle 0 per servo; ``()`` = read at :meth:`Device.enable`.
+
+    The motor zero is not part of the setup: a bus takes it from a calibration
+    (:mod:`cadel.hardware.calibration`), never from where the arm happens to rest.
     """
 
     mode: str = "pwm"
@@ -69,7 +70,6 @@ class DeviceSetup:
     watchdog_s: float = 0.1
     position_limits_rad: tuple[float, float] = (-math.inf, math.inf)
     position_gains: dict[str, int] | None = None
-    zero_ticks: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -79,10 +79,6 @@ class DeviceSetup:
         ):
             raise ConfigError(
                 f"mount_signs must hold one +1 or -1 per servo id {list(self.ids)}, got {list(self.mount_signs)}"
-            )
-        if self.zero_ticks and len(self.zero_ticks) != len(self.ids):
-            raise ConfigError(
-                f"zero_ticks must hold {len(self.ids)} values or none, got {list(self.zero_ticks)}"
             )
         if not 0 < self.pwm_limit <= 1:
             raise ConfigError(f"pwm_limit must be in (0, 1], got {self.pwm_limit!r}")

@@ -7,8 +7,8 @@ limits).  The checks, in the order they are evaluated (the first that fails is t
 1. communication failure: ``max_failed_transactions`` consecutive failed transactions;
 2. a hardware error bit (which also sets the alert), then a tripped bus watchdog;
    then a servo that stopped obeying (``torque``): Torque Enable reads 0 while the
-   session drives it, or, in pwm mode, its Present PWM matches neither of the last
-   two commanded Goal PWMs for :data:`DISOBEY_PERIODS` periods in a row (a dead
+   session drives it, or, in pwm mode, its Present PWM matches none of the last
+   :data:`DISOBEY_HISTORY` commanded Goal PWMs for :data:`DISOBEY_PERIODS` periods in a row (a dead
    output stage, a servo that dropped its torque; the cables keep the two shafts
    together, so the disagreement monitor cannot see it);
 3. input voltage outside ``[min_input_voltage_v, max_input_voltage_v]``;
@@ -38,31 +38,23 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from cadel.config.schema import MONITOR_NAMES
 from cadel.errors import GeometryError
 from cadel.hardware.device import DeviceState
 from cadel.hardware.xl430 import HardwareErrorBit
 
 FloatArray = NDArray[np.float64]
 
-#: Machine-readable names of the monitors (the ``monitor`` field of a stop in the log).
-MONITORS: tuple[str, ...] = (
-    "communication",
-    "hardware-error",
-    "watchdog",
-    "torque",
-    "input-voltage",
-    "temperature",
-    "disagreement",
-    "range-of-motion",
-    "speed",
-    "tracking-error",
-    "overrun",
-    "start-pose",
-)
+#: Machine-readable names of the monitors (the ``monitor`` field of a stop in the log);
+#: one list, the schema's (``session.safety.disabled_monitors`` names them).
+MONITORS: tuple[str, ...] = MONITOR_NAMES
 #: Periods in a row a servo's Present PWM may disagree with the command before it
-#: counts as not obeying (one period of tolerance for a read that precedes the tick
-#: which applies the last write is already in the "last two commands" rule).
+#: counts as not obeying.
 DISOBEY_PERIODS = 2
+#: Commands a Present PWM may match: a real servo applies a Goal PWM within its 1 ms
+#: control period, but a read may reach it before that tick (and an emulator thread on
+#: a loaded machine may be a period late).
+DISOBEY_HISTORY = 3
 #: An elbow-speed limit may be at most this multiple of the motors' no-load reach.
 SPEED_LIMIT_REACH_FACTOR = 10.0
 #: Allowed |Present PWM - commanded PWM| [fraction of full duty]: 2 counts of
@@ -172,7 +164,7 @@ class SafetyMonitor:
         self.ids = tuple(ids)
         self.failed_in_a_row = 0
         self._last_failed = False
-        self._commands: list[FloatArray] = []  # the last two commanded duties (pwm)
+        self._commands: list[FloatArray] = []  # the last commanded duties (pwm)
         self._disobey = np.zeros(len(self.ids), dtype=np.int64)
         self.driving = False  # the session expects the torque on
 
@@ -183,7 +175,7 @@ class SafetyMonitor:
             self._disobey[:] = 0
             return
         self._commands.append(np.asarray(duty, dtype=float).copy())
-        del self._commands[:-2]
+        del self._commands[:-DISOBEY_HISTORY]
 
     def _on(self, name: str) -> bool:
         return name not in self.limits.disabled
