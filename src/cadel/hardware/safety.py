@@ -58,9 +58,9 @@ DISOBEY_HISTORY = 3
 #: An elbow-speed limit may be at most this multiple of the motors' no-load reach.
 SPEED_LIMIT_REACH_FACTOR = 10.0
 #: Allowed |Present PWM - commanded PWM| [fraction of full duty]: 2 counts of
-#: quantisation plus 5 % of the command.
+#: quantisation plus 1 % of the command (in PWM mode the XL430 applies Goal PWM as it is).
 DISOBEY_ABS_DUTY = 2.0 / 885.0
-DISOBEY_REL = 0.05
+DISOBEY_REL = 0.01
 
 
 @dataclass(frozen=True)
