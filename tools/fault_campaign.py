@@ -12,8 +12,12 @@ fault is injected (an emulator fault, or a signal to the host), and the table gi
   the servos' Realtime Tick in the log) to the detection, inclusive; for a dead or
   frozen host the servos' watchdog time in periods;
 * **servos left**: what the emulated servos do 0.3 s after the host has exited;
-* **samples lost**: periods the host ran that are missing from the log;
+* **samples lost**: gaps in the log's period counter, plus (for a killed host) the
+  periods between the last logged row and the host's last packet to the servos;
 * **exit**: the host's exit status.
+
+Each case has its own emulator, so the servos' 15-bit Realtime Tick (32.8 s) never
+wraps within a case.
 
 Usage::
 
@@ -185,14 +189,14 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
                 break
             time.sleep(0.005)
         trip_ms: float | None = None
-        if case.host_dead:
-            proc.wait(timeout=30)
+        if case.host_dead:  # when every servo's watchdog has tripped (polled from the fault on)
             t_end = time.monotonic() + 5
             while time.monotonic() < t_end:
-                if emu.servo(1).mem[98] == 0xFF:
+                if all(emu.servo(i).mem[98] == 0xFF for i in (1, 2)):
                     trip_ms = emu.time_s * 1e3
                     break
                 time.sleep(0.0005)
+            proc.wait(timeout=30)
         try:
             out, err = proc.communicate(timeout=120)
         except subprocess.TimeoutExpired:
@@ -207,12 +211,13 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
             s = emu.servo(i)
             v = abs(s.reading.speed_rad_s)
             state = "TORQUE ON" if s.torque_on else "off"
-            if v <= 0.05:
+            out = abs(s.pwm_out) / 885.0  # what the output stage really applies
+            if out > 2 / 885.0:
+                move = f"DRIVEN at {100 * out:.0f} % duty, moving {v:.1f} rad/s"
+            elif v <= 0.05:
                 move = "still"
-            elif v <= passive and not s.pwm_out:
-                move = f"undriven, arm sagging {v:.1f} rad/s"
             else:
-                move = f"DRIVEN, moving {v:.1f} rad/s"
+                move = f"undriven, arm sagging {v:.1f} rad/s" if v <= passive else f"moving {v:.1f} rad/s"
             wd = ", watchdog tripped" if s.mem[98] == 0xFF else ""
             servos.append(f"{i}: {state}, {move}{wd}")
     lg = read_log(log)

@@ -55,6 +55,31 @@ def _move_arm(emu: Emulator, plan, delta_deg: float) -> None:  # noqa: ANN001
         time.sleep(0.001)
 
 
+class _Sampler:
+    """Samples the emulated arm's true elbow angle and the servos' Torque Enable every 2 ms."""
+
+    def __init__(self, emu: Emulator) -> None:
+        import threading
+
+        self.emu, self.alpha, self.torque = emu, [], []
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.alpha.append(self.emu.elbow_angle_rad)
+            self.torque.append(self.emu.servo(1).torque_on or self.emu.servo(2).torque_on)
+            time.sleep(0.002)
+
+    def __enter__(self) -> _Sampler:
+        self._t.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._t.join()
+
+
 def _first_row_after(lg, tick_ms: int) -> int:
     """The first logged period whose servo Realtime Tick is at or after ``tick_ms``."""
     ticks = lg.columns["tick_ms_1"].astype(float)
@@ -107,12 +132,13 @@ def test_start_offset_sweep_never_leaves_the_range_of_motion(offset_deg, motion,
     with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
         calibrate_emulator(emu, plan, 0.0, path=cal_file)
         _move_arm(emu, plan, offset_deg)
-        true_alpha: list[float] = []
-        res = run_session(
-            plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "s.jsonl",
-            calibration=Calibration.load(cal_file),
-            progress=lambda p: true_alpha.append(emu.elbow_angle_rad),
-        )
+        with _Sampler(emu) as truth:
+            res = run_session(
+                plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "s.jsonl",
+                calibration=Calibration.load(cal_file),
+            )
+        true_alpha = truth.alpha
+        assert len(true_alpha) >= 5  # sampled every 2 ms of wall time, start to end
         lg = read_log(tmp_path / "s.jsonl")
         c = lg.columns
         ok = c["ok"] == 1
@@ -123,7 +149,8 @@ def test_start_offset_sweep_never_leaves_the_range_of_motion(offset_deg, motion,
         if abs(offset_deg) > 20.0:
             assert res.violation is not None and res.violation.monitor == "range-of-motion"
             assert "start pose check failed" in res.reason
-            assert set(c["phase"]) <= {"stop"}  # not one motion command
+            assert set(c["phase"]) == {"precheck"}  # refused with the torque still off
+            assert not any(truth.torque), "the torque went on before the refusal"
         else:
             assert res.completed, res.reason
             assert "home" in set(c["phase"])
@@ -147,17 +174,33 @@ def test_the_calibration_file_tracks_the_turn_count_across_sessions(tmp_path):
     plan = prepare_session(sc)
     with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
         calibrate_emulator(emu, plan, 0.0, path=cal_file)
-        for k in range(2):
-            _move_arm(emu, plan, -20.0 if k == 0 else 12.0)  # several output turns
+        import threading
+
+        from cadel import units
+
+        shifts = []
+        for k in range(3):
+            _move_arm(emu, plan, (-20.0, 12.0, 5.0)[k])  # several output turns
             truth = math.degrees(emu.elbow_angle_rad)
-            res = run_session(plan, device=DynamixelBus(emu.port, BAUD),
-                              log_path=tmp_path / f"s{k}.jsonl")
+            stop = threading.Event()
+            if k == 1:  # stopped mid-motion: its torque-off re-bases the shaft elsewhere
+                threading.Timer(2.2, stop.set).start()
+            bus = DynamixelBus(emu.port, BAUD)
+            res = run_session(plan, device=bus, log_path=tmp_path / f"s{k}.jsonl", stop_request=stop)
+            shifts += [sh for _, sh in bus.rebasings]
             lg = read_log(tmp_path / f"s{k}.jsonl")
             # the arm sags slowly with the torque off before the first row: 2 deg, not a turn (24 deg)
             assert math.degrees(lg.columns["alpha_rad"][0]) == pytest.approx(truth, abs=2.0)
-            assert res.completed, res.reason
-        # the file was re-based (torque changes) and stays loadable
-        assert Calibration.load(cal_file).updated_utc > Calibration.load(cal_file).created_utc
+            assert res.completed if k != 1 else res.interrupted, res.reason
+            # after the session the file maps each servo's Present Position to the true angle
+            cal = Calibration.load(cal_file)
+            assert not cal.rebasing
+            for i, z in zip((1, 2), cal.zero_ticks):
+                theta = (emu.servo(i)["present_position"] - z) * units.RAD_PER_TICK
+                alpha = math.degrees(float(plan.model.geometry.elbow_angle(theta)))
+                assert alpha == pytest.approx(math.degrees(emu.elbow_angle_rad), abs=1.0), (k, i)
+        # the torque changes did re-base the frames (by whole turns), so this was tested
+        assert len(shifts) >= 2 and all(sh % 4096 == 0 for sh in shifts), shifts
 
 
 def test_cadel_calibrate_writes_a_file_and_refuses_a_pose_that_does_not_repeat(tmp_path):
@@ -181,9 +224,6 @@ def test_cadel_calibrate_writes_a_file_and_refuses_a_pose_that_does_not_repeat(t
 def test_reversed_motor_leads_are_refused_while_the_start_pose_is_held(tmp_path):
     """A servo wired with swapped leads fights the other: the settle phase sees the pose
     drift or an implausible holding effort and stops before any motion."""
-    def inject(emu, plan):  # noqa: ANN001
-        pass
-
     sc = short_scenario("pwm", "pid-thesis", "session.settle_s=0.5")
     plan = prepare_session(sc)
     with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
@@ -301,8 +341,9 @@ def test_a_pwm_mode_stop_leaves_goal_pwm_at_zero(tmp_path):
 
 
 # ------------------------------------------------------------------ 3. torque lost
-@pytest.mark.parametrize("reads_back", ["off", "on"])
-def test_a_servo_losing_torque_mid_motion_stops_the_session_within_two_periods(reads_back, tmp_path):
+@pytest.mark.parametrize(("mode", "reads_back"), [("pwm", "off"), ("pwm", "on"),
+                                                ("position-stream", "on"), ("profile", "on")])
+def test_a_servo_losing_torque_mid_motion_stops_the_session_within_two_periods(mode, reads_back, tmp_path):
     """Failure 3: servo 2 at duty 0 while commanded for 417-474 periods went unnoticed (the
     cables keep the shafts together).  Torque Enable is in the feedback block and Present
     PWM is compared with the command."""
@@ -312,13 +353,102 @@ def test_a_servo_losing_torque_mid_motion_stops_the_session_within_two_periods(r
         mark["tick"] = int(emu.time_s * 1e3) % 32768
         emu.lose_torque(2, reads_back=reads_back)
 
-    out = run_on_emulator(short_scenario(), tmp_path / "t.jsonl", inject=inject, at_s=1.0)
+    out = run_on_emulator(short_scenario(mode), tmp_path / "t.jsonl", inject=inject, at_s=1.0)
     res, lg = out.result, out.log
     assert res.violation is not None and res.violation.monitor == "torque", res.reason
     assert "servo 2" in res.reason
     det = int(lg.events_named("safety-stop")[0]["period"])
     first = _first_row_after(lg, mark["tick"])
     assert det - first + 1 <= 2, (first, det)
+
+
+def test_a_torque_drop_the_host_did_not_make_keeps_the_calibration_right(tmp_path):
+    """The drop re-bases servo 2's Present Position within one turn; the bus sees the jump
+    with the Torque Enable change, so the file follows and the next session knows the pose."""
+    cal_file = tmp_path / "cal.json"
+    sc = short_scenario("pwm", "pid-thesis", f'session.calibration_file="{cal_file}"',
+                        MOTIONS["flex-20"], "session.homing_speed_deg_s=30")
+    plan = prepare_session(sc)
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
+        calibrate_emulator(emu, plan, 0.0, path=cal_file)
+        _move_arm(emu, plan, -20.0)  # a few turns away from the calibration pose
+        import threading
+
+        def drop() -> None:
+            time.sleep(1.2)
+            emu.lose_torque(2, reads_back="off")
+
+        threading.Thread(target=drop, daemon=True).start()
+        res = run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "a.jsonl")
+        assert res.violation is not None and res.violation.monitor == "torque", res.reason
+        emu.lose_torque(2, lost=False)
+        truth = math.degrees(emu.elbow_angle_rad)
+        res = run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "b.jsonl")
+        lg = read_log(tmp_path / "b.jsonl")
+        for col in ("theta_rad_1", "theta_rad_2"):  # each servo's own frame is right
+            alpha = math.degrees(float(plan.model.geometry.elbow_angle(float(lg.columns[col][0]))))
+            assert alpha == pytest.approx(truth, abs=2.0), col
+        assert res.completed, res.reason
+
+
+def test_a_calibration_left_while_rebasing_or_without_a_time_zone_is_refused(tmp_path):
+    cal_file = tmp_path / "cal.json"
+    plan = prepare_session(short_scenario())
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, coupled=True) as emu:
+        cal = calibrate_emulator(emu, plan, path=cal_file)
+        cal.marked_rebasing().save(cal_file)
+        with pytest.raises(CalibrationError, match="being re-based"):
+            run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "x.jsonl",
+                        calibration=Calibration.load(cal_file))
+        assert not emu.servo(1).torque_on
+    d = json.loads(cal_file.read_text())
+    d["created_utc"] = "2026-12-16T10:00:00"
+    cal_file.write_text(json.dumps(d))
+    with pytest.raises(CalibrationError, match="time zone"):
+        Calibration.load(cal_file)
+
+
+def test_a_failure_while_the_torque_goes_on_still_stops_the_servos(tmp_path):
+    """Review finding: a failure inside enable() after servo 1's torque-on skipped the stop."""
+    from cadel.errors import BusError
+
+    class FailingBus(DynamixelBus):
+        def enable(self) -> None:
+            super().enable()
+            raise BusError("servo 2 refused writing bus_watchdog (injected)")
+
+    plan = prepare_session(short_scenario())
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, coupled=True) as emu:
+        cal = calibrate_emulator(emu, plan)
+        with pytest.raises(BusError, match="injected"):
+            run_session(plan, device=FailingBus(emu.port, BAUD), log_path=tmp_path / "e.jsonl",
+                        calibration=cal)
+        assert not emu.servo(1).torque_on and not emu.servo(2).torque_on
+    lg = read_log(tmp_path / "e.jsonl")
+    assert lg.end is not None and "internal error" in lg.end["reason"]
+    assert lg.end["summary"]["stop_confirmed"] is True
+
+
+def test_a_welded_output_that_stalls_is_not_reported_as_torque_off(tmp_path):
+    """Review finding: a stage still driving after the torque-off but stalled (not moving)
+    was reported "torque-off": Present PWM is read back too."""
+    plan = prepare_session(short_scenario())
+    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, coupled=True) as emu:
+        bus = DynamixelBus(emu.port, BAUD)
+        bus.open(plan.setup)
+        bus.assume_zero_here()
+        bus.enable()
+        from cadel.hardware.device import Command
+
+        for _ in range(20):
+            bus.write(Command("pwm", np.array([1.0, 1.0])))
+            bus.read()
+        emu.stick_torque(2, reads_back="off", obeys_goal_pwm=False)
+        rep = bus.stop(hold=False, max_passive_speed_rad_s=100.0)  # speed alone cannot tell
+        bus.close()
+    assert not rep.ok and rep.failed_ids == (2,), rep
+    assert "output stage still applies" in " ".join(rep.messages)
+    assert "torque-off NOT confirmed by servo 2" == rep.summary_line()
 
 
 # ------------------------------------------------------------------ 4. bus lost

@@ -148,15 +148,18 @@ def run(
     )
     for m in res.stop.messages:
         err_console.print(f"[{'bold red' if not res.stop.ok else 'yellow'}]{m}[/]")
+    for m in s.get("calibration_problems") or []:
+        err_console.print(f"[bold yellow]warning:[/] the calibration file was not updated ({m}); "
+                          "run 'cadel calibrate' before the next session")
     console.print(f"log written to {res.log_path}")
     if not res.stop.ok:
         raise StopNotConfirmed(
             f"DANGER: servo {', '.join(map(str, res.stop.failed_ids))} did not confirm the "
             f"{res.stop.behaviour} ({'; '.join(res.stop.messages)}); cut the servos' power"
         )
+    if res.violation is not None:
+        raise SafetyStop(f"safety stop ({res.violation.monitor}): {res.reason}")
     if res.signal is not None:
         raise SignalStop(res.signal)
     if res.interrupted:
         raise click.exceptions.Abort()
-    if res.violation is not None:
-        raise SafetyStop(f"safety stop ({res.violation.monitor}): {res.reason}")

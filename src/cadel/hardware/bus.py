@@ -39,11 +39,12 @@ and a warning with the fix is returned when it exceeds 1 ms.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import termios
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 from pathlib import Path
 
@@ -84,6 +85,9 @@ TICKS_PER_TURN = 4096
 #: Time the stop watches the shafts after torque off [s] (a servo that keeps driving
 #: shows it well within this).
 STOP_WATCH_S = 0.1
+#: Present PWM above which a servo that confirmed torque-off is still driven [duty]
+#: (2 counts: an XL430 with the torque off outputs 0).
+STOP_MAX_DUTY = 2.0 / 885.0
 
 
 def _feedback_layout() -> tuple[dict[str, tuple[int, int]], int]:
@@ -154,8 +158,17 @@ class DynamixelBus:
         self.zero_ticks: tuple[int, ...] = ()
         #: Re-basing of each servo's Present Position since open() [tick] (multiples of a turn).
         self.frame_shift_ticks: list[int] = []
-        #: Called with the new zero_ticks after every re-basing once the zero is established.
+        #: Every re-basing seen since open(): (motor index, shift [tick]).
+        self.rebasings: list[tuple[int, int]] = []
+        #: Called before a group of torque/mode writes that may re-base Present Position
+        #: (the session marks its calibration file "re-basing" then), and with the new
+        #: zero_ticks after it, once the zero is established.
+        self.before_rebase: Callable[[], None] | None = None
         self.on_rebase: Callable[[tuple[int, ...]], None] | None = None
+        self._prev_raw: list[int] | None = None
+        #: Failures of the re-basing hooks (the session reports them).
+        self.hook_problems: list[str] = []
+        self._prev_torque: list[bool] | None = None
         self._sleep = sleep or time.sleep
         self._port = None
         self._ph = None
@@ -250,21 +263,44 @@ class DynamixelBus:
         The firmware re-bases Present Position within one turn when either changes
         (``xl430-protocol2.md``, Torque Enable(64)); the shift is read as the difference
         before/after rounded to whole turns (the shaft moves far less than half a turn
-        in the few ms between the reads).
+        in the few ms between the reads).  Callers that hold an established zero wrap
+        their writes in :meth:`_rebasing` so the session can persist the new frame.
         """
         before = self._read(dxl_id, "present_position")
         self._write(dxl_id, name, value)
         after = self._read(dxl_id, "present_position")
-        shift = int(round((after - before) / TICKS_PER_TURN)) * TICKS_PER_TURN
+        self._shift(self._index(dxl_id), after - before)
+
+    def _shift(self, k: int, jump_ticks: int) -> None:
+        shift = int(round(jump_ticks / TICKS_PER_TURN)) * TICKS_PER_TURN
         if shift:
-            k = self._index(dxl_id)
+            self.rebasings.append((k, shift))
             self.frame_shift_ticks[k] += shift
             if self.zero_ticks:
                 z = list(self.zero_ticks)
                 z[k] += shift
                 self.zero_ticks = tuple(z)
-                if self.on_rebase is not None:
-                    self.on_rebase(self.zero_ticks)
+        self._prev_raw = None  # the next read starts a new comparison
+
+    @contextlib.contextmanager
+    def _rebasing(self) -> Iterator[None]:
+        """Around torque/mode writes once the zero is established: tell the session before
+        (its file then says "frame uncertain") and after (the new frame), even on error."""
+        tracking = bool(self.zero_ticks)
+        if tracking and self.before_rebase is not None:
+            self._hook(self.before_rebase)
+        try:
+            yield
+        finally:
+            if tracking and self.on_rebase is not None:
+                self._hook(self.on_rebase, self.zero_ticks)
+
+    def _hook(self, fn: Callable[..., None], *args: Any) -> None:
+        """Run a session hook; its failure (e.g. a full disk) never aborts a stop."""
+        try:
+            fn(*args)
+        except Exception as err:  # noqa: BLE001 - recorded, reported by the session
+            self.hook_problems.append(f"{type(err).__name__}: {err}")
 
     # ------------------------------------------------------------------ Device
     def open(self, setup: DeviceSetup) -> DeviceInfo:
@@ -273,6 +309,7 @@ class DynamixelBus:
         self.setup = setup
         self.n_motors = setup.n_motors
         self.frame_shift_ticks = [0] * setup.n_motors
+        self.rebasings = []
         self.zero_ticks = ()
         port = sdk.PortHandler(self.port_name)
         try:
@@ -455,8 +492,9 @@ class DynamixelBus:
                 self._write(dxl_id, "goal_pwm", 0)  # a mode change set it to the PWM Limit
             else:
                 self._write(dxl_id, "goal_position", pos)
-        for dxl_id in s.ids:
-            self._write_rebasing(dxl_id, "torque_enable", 1)
+        with self._rebasing():
+            for dxl_id in s.ids:
+                self._write_rebasing(dxl_id, "torque_enable", 1)
         if s.mode != "pwm":  # the goal in the re-based frame
             for dxl_id in s.ids:
                 self._write(dxl_id, "goal_position", self._read(dxl_id, "present_position"))
@@ -493,6 +531,7 @@ class DynamixelBus:
                 raw = self._gsr.getData(dxl_id, INDIRECT_DATA_1 + off, size)  # type: ignore[union-attr]
                 it = xl430.ITEMS[name]
                 vals[name].append(xl430.to_signed(raw, size) if it.signed else int(raw))
+        self._track_unexpected_rebase(vals["present_position"], vals["torque_enable"])
         pos = np.array(vals["present_position"], dtype=float) - np.array(
             self.zero_ticks, dtype=float
         )
@@ -514,6 +553,25 @@ class DynamixelBus:
             realtime_tick_ms=np.array(vals["realtime_tick"], dtype=np.int64)[:n],
             torque_enabled=np.array(vals["torque_enable"], dtype=np.int64) == 1,
         )
+
+    def _track_unexpected_rebase(self, raw: list[int], torque: list[int]) -> None:
+        """A Torque Enable change the host did not make (a servo dropped its torque, an
+        error shutdown, a power cycle) re-bases Present Position too: take the shift from
+        the jump since the previous read (a shaft cannot turn half a turn in one period)."""
+        now_torque = [t == 1 for t in torque]
+        prev_raw, prev_torque = self._prev_raw, self._prev_torque
+        self._prev_raw, self._prev_torque = list(raw), now_torque
+        if prev_raw is None or prev_torque is None:
+            return
+        changed = [k for k in range(len(raw)) if now_torque[k] != prev_torque[k]]
+        jumps = [(k, raw[k] - prev_raw[k]) for k in changed
+                 if abs(raw[k] - prev_raw[k]) > TICKS_PER_TURN // 2]
+        if not jumps:
+            return
+        with self._rebasing():
+            for k, jump in jumps:
+                self._shift(k, jump)
+        self._prev_raw, self._prev_torque = list(raw), now_torque
 
     def _goal_ticks(self, theta_rad: float, k: int) -> int:
         s = self._require()
@@ -598,6 +656,15 @@ class DynamixelBus:
         problem = self._zero_command()
         if problem:
             msgs.append(f"zero command not confirmed: {problem}")
+        with self._rebasing():
+            self._stop_writes(s, hold, torque, msgs)
+        velocity, output = self._watch(s, torque, hold)
+        if any(t is None for t in torque):
+            with self._rebasing():
+                self._stop_retry(s, hold, torque, msgs)
+        return self._stop_report(s, hold, torque, msgs, velocity, output, max_passive_speed_rad_s)
+
+    def _stop_writes(self, s: DeviceSetup, hold: bool, torque: list[bool | None], msgs: list[str]) -> None:
         for k, dxl_id in enumerate(s.ids):
             try:
                 self._write_rebasing(dxl_id, "torque_enable", 0)
@@ -612,7 +679,8 @@ class DynamixelBus:
                 torque[k] = bool(self._read(dxl_id, "torque_enable"))
             except BusError as err:
                 msgs.append(f"servo {dxl_id}: {err}")
-        velocity = self._watch(s, torque, hold)
+
+    def _stop_retry(self, s: DeviceSetup, hold: bool, torque: list[bool | None], msgs: list[str]) -> None:
         for k, dxl_id in enumerate(s.ids):  # one more try for a servo that did not answer
             if torque[k] is None:
                 try:
@@ -622,7 +690,18 @@ class DynamixelBus:
                     msgs.append(f"servo {dxl_id} answered the second attempt")
                 except BusError:
                     pass
-        fast = [v is not None and abs(v) > max_passive_speed_rad_s for v in velocity]
+
+    def _stop_report(
+        self, s: DeviceSetup, hold: bool, torque: list[bool | None], msgs: list[str],
+        velocity: list[float | None], output: list[float | None], max_passive_speed_rad_s: float,
+    ) -> StopReport:
+        # driven: faster than the arm moves by itself, or (torque off) an output stage
+        # that still applies a voltage, e.g. stalled against the arm
+        fast = [
+            (v is not None and abs(v) > max_passive_speed_rad_s)
+            or (not hold and o is not None and abs(o) > STOP_MAX_DUTY)
+            for v, o in zip(velocity, output, strict=True)
+        ]
         confirmed = [(t is True) if hold else (t is False) for t in torque]
         # the shafts are tied by the cables: a servo that refused drags the others, so
         # those that confirmed are only blamed for the motion when none refused
@@ -641,10 +720,15 @@ class DynamixelBus:
                                 "reads 1); its bus watchdog stays armed")
             if fast[k]:
                 how = "" if moving[k] else " (dragged through the cables by the servo that did not stop)"
-                msgs.append(
-                    f"servo {dxl_id} is still moving at {velocity[k]:.2f} rad/s after the stop, more "
-                    f"than the {max_passive_speed_rad_s:.2f} rad/s the arm reaches by itself{how}"
-                )
+                v, o = velocity[k] or 0.0, output[k] or 0.0
+                if not hold and abs(o) > STOP_MAX_DUTY:
+                    msgs.append(f"servo {dxl_id}'s output stage still applies {100 * o:.1f} % of duty "
+                                f"after the torque-off (Present PWM), moving at {v:.2f} rad/s{how}")
+                else:
+                    msgs.append(
+                        f"servo {dxl_id} is still moving at {v:.2f} rad/s after the stop, more "
+                        f"than the {max_passive_speed_rad_s:.2f} rad/s the arm reaches by itself{how}"
+                    )
         if not hold and all(confirmed) and not any(fast):
             for dxl_id in s.ids:  # every servo confirmed: the watchdog may be disarmed
                 try:
@@ -662,18 +746,25 @@ class DynamixelBus:
             unreachable=tuple(t is None and not moving[k] for k, t in enumerate(torque)),
         )
 
-    def _watch(self, s: DeviceSetup, torque: list[bool | None], hold: bool) -> list[float | None]:
-        """Largest |Present Velocity| of each servo over :data:`STOP_WATCH_S` [rad/s]."""
+    def _watch(
+        self, s: DeviceSetup, torque: list[bool | None], hold: bool
+    ) -> tuple[list[float | None], list[float | None]]:
+        """Largest |Present Velocity| [rad/s] and |Present PWM| [duty] of each servo over
+        :data:`STOP_WATCH_S` (None: never read)."""
         peak: list[float | None] = [None] * s.n_motors
+        duty: list[float | None] = [None] * s.n_motors
         for _ in range(3):
             self._sleep(STOP_WATCH_S / 3)
             for k, dxl_id in enumerate(s.ids):
                 try:
-                    v = abs(float(units.velocity_units_to_rad_s(self._read(dxl_id, "present_velocity", retries=1))))
+                    v = abs(float(units.velocity_units_to_rad_s(
+                        self._read(dxl_id, "present_velocity", retries=1))))
+                    d = abs(float(units.pwm_to_duty(self._read(dxl_id, "present_pwm", retries=1))))
                 except BusError:
                     continue
                 peak[k] = v if peak[k] is None else max(peak[k], v)  # type: ignore[type-var]
-        return peak
+                duty[k] = d if duty[k] is None else max(duty[k], d)  # type: ignore[type-var]
+        return peak, duty
 
     def _last_resort(self, dxl_id: int) -> None:
         """Unconfirmed torque-off and Goal PWM 0 (the servo may hear without answering)."""

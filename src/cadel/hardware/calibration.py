@@ -131,6 +131,7 @@ class Calibration:
     servos: tuple[ServoCalibration, ...]
     port: str = ""
     note: str = ""
+    rebasing: bool = False
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -146,14 +147,23 @@ class Calibration:
         return (now - _dt.datetime.fromisoformat(self.created_utc)).total_seconds()
 
     def with_zero_ticks(self, zero_ticks: tuple[int, ...]) -> Calibration:
-        """A copy whose frames are re-based (``updated_utc`` now)."""
+        """A copy whose frames are re-based (``updated_utc`` now, not re-basing)."""
         servos = tuple(
             ServoCalibration(s.id, int(z), s.single_turn_ticks, s.homing_offset, s.token)
             for s, z in zip(self.servos, zero_ticks, strict=True)
         )
         return Calibration(
             self.created_utc, _now(), self.elbow_angle_rad, self.fingerprint, self.mount_signs,
-            servos, self.port, self.note,
+            servos, self.port, self.note, False,
+        )
+
+    def marked_rebasing(self) -> Calibration:
+        """A copy that says "the servos are being re-based": written before torque or mode
+        writes, replaced after them; a file left like this (the host died in between) is
+        refused."""
+        return Calibration(
+            self.created_utc, _now(), self.elbow_angle_rad, self.fingerprint, self.mount_signs,
+            self.servos, self.port, self.note, True,
         )
 
     # -------------------------------------------------------------- file I/O
@@ -164,9 +174,15 @@ class Calibration:
         return d
 
     def save(self, path: str | Path) -> Path:
-        """Write the file atomically (a crash leaves the previous complete file)."""
+        """Write the file atomically (a crash leaves the previous complete file).
+
+        Raises :class:`CalibrationError` if it cannot be written.
+        """
         p = Path(path)
-        atomic_write_text(p, json.dumps(self.to_dict(), indent=2) + "\n")
+        try:
+            atomic_write_text(p, json.dumps(self.to_dict(), indent=2) + "\n")
+        except OSError as err:
+            raise CalibrationError(f"calibration file {p} cannot be written: {err}") from err
         return p
 
     @classmethod
@@ -192,9 +208,10 @@ class Calibration:
             cal = cls(
                 str(raw["created_utc"]), str(raw["updated_utc"]), float(raw["elbow_angle_rad"]),
                 str(raw["fingerprint"]), tuple(int(v) for v in raw["mount_signs"]), servos,
-                str(raw.get("port", "")), str(raw.get("note", "")),
+                str(raw.get("port", "")), str(raw.get("note", "")), bool(raw.get("rebasing", False)),
             )
-            _dt.datetime.fromisoformat(cal.created_utc)
+            if _dt.datetime.fromisoformat(cal.created_utc).tzinfo is None:
+                raise ValueError(f"created_utc must carry a time zone, got {cal.created_utc!r}")
         except (KeyError, TypeError, ValueError, AttributeError) as err:
             raise CalibrationError(f"calibration file {p} is malformed: {err}") from err
         if not math.isfinite(cal.elbow_angle_rad):
@@ -254,6 +271,12 @@ def check_calibration(
 ) -> None:
     """Raise :class:`CalibrationError` (with the fix) unless ``cal`` is valid now."""
     where = f"the calibration {path}"
+    if cal.rebasing:
+        raise CalibrationError(
+            f"{where} was left while the servos' Present Position was being re-based (the host "
+            f"stopped between a torque change and the file update), so the turn count is not "
+            f"known; {hint}"
+        )
     if cal.ids != tuple(ids):
         raise CalibrationError(
             f"{where} is for servo ids {list(cal.ids)}, the session uses {list(ids)}; {hint}"

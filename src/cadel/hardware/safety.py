@@ -55,12 +55,15 @@ DISOBEY_PERIODS = 2
 #: control period, but a read may reach it before that tick (and an emulator thread on
 #: a loaded machine may be a period late).
 DISOBEY_HISTORY = 3
+#: Position modes: a servo at 0 % while the other drives at least this duty is dead.
+DEAD_PARTNER_DUTY = 0.10
 #: An elbow-speed limit may be at most this multiple of the motors' no-load reach.
 SPEED_LIMIT_REACH_FACTOR = 10.0
 #: Allowed |Present PWM - commanded PWM| [fraction of full duty]: 2 counts of
-#: quantisation plus 1 % of the command (in PWM mode the XL430 applies Goal PWM as it is).
+#: quantisation plus 5 % of the command (margin: that the real XL430 reports Goal PWM
+#: exactly as Present PWM in PWM mode is not verified).
 DISOBEY_ABS_DUTY = 2.0 / 885.0
-DISOBEY_REL = 0.01
+DISOBEY_REL = 0.05
 
 
 @dataclass(frozen=True)
@@ -296,9 +299,9 @@ class SafetyMonitor:
                         f"servo {self.ids[k]} dropped its torque mid-motion (Torque Enable reads 0, "
                         "no hardware error): it no longer drives its cable",
                     )
-        if not self._commands:
-            return None
         duty = np.asarray(state.pwm_duty, dtype=float)
+        if not self._commands:
+            return self._check_dead_output(duty)
         ok = np.zeros(len(duty), dtype=bool)
         for c in self._commands:
             ok |= np.abs(duty - c) <= DISOBEY_ABS_DUTY + DISOBEY_REL * np.abs(c)
@@ -311,5 +314,24 @@ class SafetyMonitor:
                     f"servo {self.ids[k]} does not obey: Present PWM {100 * duty[k]:.1f} % of duty "
                     f"against {100 * want:.1f} % commanded for {int(self._disobey[k])} periods "
                     "(a dead output stage or a lost torque)",
+                )
+        return None
+
+    def _check_dead_output(self, duty: FloatArray) -> Violation | None:
+        """Position modes (no PWM command to compare): the servos share the arm's load
+        through the cables, so one whose Present PWM stays at 0 while another drives
+        hard has a dead output stage."""
+        if len(duty) < 2:
+            return None
+        a = np.abs(duty)
+        dead = (a <= DISOBEY_ABS_DUTY) & (np.max(a) >= DEAD_PARTNER_DUTY)
+        self._disobey = np.where(dead, self._disobey + 1, 0)
+        for k in range(len(duty)):
+            if self._disobey[k] >= DISOBEY_PERIODS:
+                return Violation(
+                    "torque",
+                    f"servo {self.ids[k]} does not drive: Present PWM 0 for {int(self._disobey[k])} "
+                    f"periods while servo {self.ids[int(np.argmax(a))]} drives at "
+                    f"{100 * float(np.max(a)):.0f} % of duty (a dead output stage)",
                 )
         return None

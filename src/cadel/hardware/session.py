@@ -277,7 +277,10 @@ class SessionResult:
     summary : dict
         Loop statistics and the largest errors (also the log's ``end`` event).
     signal : str or None
-        The signal (SIGTERM, SIGHUP) that stopped it, if any.
+        The signal (SIGTERM, SIGHUP, SIGINT) that stopped it, if any.
+    calibration : Calibration or None
+        The calibration in the servos' frame at the end (a bus): a calibration given to
+        :func:`run_session` is stale afterwards (the torque changes re-based the frame).
     """
 
     log_path: Path
@@ -289,6 +292,7 @@ class SessionResult:
     info: DeviceInfo
     summary: dict[str, Any] = field(default_factory=dict)
     signal: str | None = None
+    calibration: Calibration | None = None
 
     @property
     def completed(self) -> bool:
@@ -546,18 +550,22 @@ class _Loop:
             return
         self.last_progress = now
         volts = float(np.mean(state.input_voltage_v)) if state is not None else math.nan
-        self.progress(
-            SessionProgress(
-                phase,
-                cycle,
-                self.plan.cycles,
-                t_s,
-                self.plan.trajectory.duration_s,
-                err_deg,
-                volts,
-                self.stats.recent_rate_hz,
+        try:
+            self.progress(
+                SessionProgress(
+                    phase,
+                    cycle,
+                    self.plan.cycles,
+                    t_s,
+                    self.plan.trajectory.duration_s,
+                    err_deg,
+                    volts,
+                    self.stats.recent_rate_hz,
+                )
             )
-        )
+        except Exception as err:  # noqa: BLE001 - a display (a closed pipe) never stops control
+            self.progress = None
+            self.log.event("progress-display-failed", error=f"{type(err).__name__}: {err}")
 
     # -- phases
     def run_phase(
@@ -672,15 +680,16 @@ def default_log_path(plan: SessionPlan) -> Path:
     return Path(plan.scenario.session.log_dir) / f"session-{stamp}-{plan.mode}.jsonl"
 
 
-#: Signals that end a session with the same controlled stop as Ctrl-C.
-STOP_SIGNALS: tuple[str, ...] = ("SIGTERM", "SIGHUP")
+#: Signals that end a session with the controlled stop (with ``handle_signals``; SIGINT
+#: too, so that a Ctrl-C cannot interrupt the stop itself).
+STOP_SIGNALS: tuple[str, ...] = ("SIGTERM", "SIGHUP", "SIGINT")
 #: How long the session logs the servos after a stop that was not confirmed [s].
 AFTER_STOP_WATCH_S = 0.3
 
 
 @contextlib.contextmanager
 def stop_on_signals(event: threading.Event, received: list[str]) -> Iterator[None]:
-    """Turn SIGTERM and SIGHUP into a stop request (as Ctrl-C) while the block runs.
+    """Turn SIGTERM, SIGHUP and SIGINT into a stop request while the block runs.
 
     Only in the main thread (elsewhere Python cannot install handlers: a no-op).  The
     previous handlers are restored afterwards.  ``received`` collects the signal names.
@@ -862,15 +871,23 @@ def _run(
     log: LogWriter | None = None
     enabled = False
     loop: _Loop | None = None
+    cal_state: list[Calibration | None] = [None]
     try:
         pose_how, cal, cal_path = _establish_pose(plan, dev, emulator, calibration)
-        if cal is not None and cal_path is not None:
-            state_cal = [cal]
+        cal_state[0] = cal
+        if cal is not None:
+
+            def before() -> None:  # the frame is uncertain until on_rebase
+                if cal_path is not None and cal_state[0] is not None:
+                    cal_state[0].marked_rebasing().save(cal_path)
 
             def rebased(zero: tuple[int, ...]) -> None:
-                state_cal[0] = state_cal[0].with_zero_ticks(zero)
-                state_cal[0].save(cal_path)
+                if cal_state[0] is not None:
+                    cal_state[0] = cal_state[0].with_zero_ticks(zero)
+                    if cal_path is not None:
+                        cal_state[0].save(cal_path)
 
+            dev.before_rebase = before  # type: ignore[attr-defined]
             dev.on_rebase = rebased  # type: ignore[attr-defined]
         if on_start is not None:
             on_start(plan, info)
@@ -907,16 +924,21 @@ def _run(
         if plan.limits.disabled:
             log.event("monitors-disabled", monitors=sorted(plan.limits.disabled))
         loop = _Loop(plan, dev, log, progress, stop_request)
-        dev.enable()
-        enabled = True
-        loop.t0 = loop.next_t = time.monotonic()
         violation, interrupted, state = None, False, None
         reason = "completed"
-        try:
-            violation, interrupted, state = _run_phases(plan, loop, static)
-        except KeyboardInterrupt:
+        # the start pose is checked with the torque still off: a refusal moves nothing
+        violation, state = _precheck(plan, loop)
+        if violation is None and stop_request.is_set():
             interrupted = True
-            state = loop.last_state
+        if violation is None and not interrupted:
+            enabled = True  # from the first torque write on, any failure stops the servos
+            dev.enable()
+            loop.t0 = loop.next_t = time.monotonic()
+            try:
+                violation, interrupted, state = _run_phases(plan, loop, static)
+            except KeyboardInterrupt:
+                interrupted = True
+                state = loop.last_state
         if violation is not None:
             reason = violation.reason
             log.event(
@@ -925,21 +947,29 @@ def _run(
         elif interrupted:
             why = f"signal {signals[0]}" if signals else "Ctrl-C or a stop request"
             reason = f"stopped by the operator ({why})"
-            log.event("interrupt", reason=reason, period=loop.k - 1, signal=signals[0] if signals else None)
-        if violation is not None or interrupted:
+            log.event("interrupt", reason=reason, period=loop.k - 1,
+                      signal=signals[0] if signals else None)
+        if enabled and (violation is not None or interrupted):
             if violation is None or violation.monitor not in NO_CONTROLLED_STOP:
                 try:
                     loop.controlled_stop(state)
                 except KeyboardInterrupt:
                     pass
-        report = dev.stop(hold=ses.stop == "hold",
-                          max_passive_speed_rad_s=max_passive_speed_rad_s(plan.model))
+        if enabled:
+            report = dev.stop(hold=ses.stop == "hold",
+                              max_passive_speed_rad_s=max_passive_speed_rad_s(plan.model))
+        else:  # the torque never went on
+            report = StopReport("torque-off", (False,) * loop.n, ("the torque never went on",),
+                                confirmed=(True,) * loop.n, ids=tuple(plan.setup.ids))
         if not report.ok:
             log.event("stop-not-confirmed", servos=list(report.failed_ids),
                       messages=list(report.messages),
                       velocity_rad_s=list(report.velocity_rad_s))
             with contextlib.suppress(KeyboardInterrupt):
                 loop.watch_after_stop(AFTER_STOP_WATCH_S)
+        problems = list(getattr(dev, "hook_problems", ()))
+        if problems:
+            log.event("calibration-not-updated", problems=problems)
         summary = {
             **loop.stats.summary(),
             "periods": loop.k,
@@ -948,6 +978,7 @@ def _run(
             "stop_confirmed": report.ok,
             "torque_on": list(report.torque_on),
             "stop_messages": list(report.messages),
+            "calibration_problems": problems,
         }
         log.event(
             "end",
@@ -957,20 +988,21 @@ def _run(
             summary=summary,
         )
         return SessionResult(path, reason, violation, interrupted, loop.k, report, info, summary,
-                             signal=signals[0] if signals else None)
+                             signal=signals[0] if signals else None, calibration=cal_state[0])
     except BaseException as err:
         report = None
         if enabled:
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(BaseException):
                 report = dev.stop(hold=False,
                                   max_passive_speed_rad_s=max_passive_speed_rad_s(plan.model))
-        if log is not None and enabled:
+        if log is not None:
             with contextlib.suppress(Exception):
                 log.event("end", reason=f"internal error: {type(err).__name__}: {err}",
                           monitor=None, interrupted=isinstance(err, KeyboardInterrupt),
                           summary={"periods": loop.k if loop else 0,
-                                   "stop_behaviour": report.summary_line() if report else "unknown",
-                                   "stop_confirmed": bool(report and report.ok)})
+                                   "stop_behaviour": report.summary_line() if report else
+                                   ("unknown" if enabled else "the torque never went on"),
+                                   "stop_confirmed": bool(report and report.ok) or not enabled})
         raise
     finally:
         if log is not None:
@@ -1044,6 +1076,36 @@ def _check_settle(
     return None
 
 
+def _start_violation(plan: SessionPlan, loop: _Loop, state: DeviceState) -> Violation | None:
+    """The start pose against the motion's start (``session.max_homing_deg``) and every
+    monitor that needs no motion (motor agreement, range, errors, voltage ...)."""
+    ses = plan.scenario.session
+    alpha0 = loop.monitor.elbow_angle(state)
+    a_start = plan.trajectory.start_angle_rad
+    if not math.isfinite(alpha0) or abs(alpha0 - a_start) > math.radians(ses.max_homing_deg):
+        shown = "unreachable" if not math.isfinite(alpha0) else f"{math.degrees(alpha0):.1f} deg"
+        return Violation(
+            "range-of-motion",
+            f"start pose check failed: the elbow is at {shown}, the motion starts at "
+            f"{math.degrees(a_start):.1f} deg (session.max_homing_deg = {ses.max_homing_deg:g})",
+        )
+    return loop.monitor.check(state, float(np.mean(state.position_rad)), alpha0, plan.dt_s)
+
+
+def _precheck(plan: SessionPlan, loop: _Loop) -> tuple[Violation | None, DeviceState | None]:
+    """Read the servos with the torque still off and check the start pose (logged)."""
+    state, problem, lost = loop._read()
+    if state is None:
+        v = loop.monitor.transaction_failed(problem, port_lost=lost)
+        return v or Violation("communication", f"communication failure at the start: {problem}"), None
+    loop.monitor.failed_in_a_row = 0
+    v = _start_violation(plan, loop, state)
+    if v is not None:
+        nan = math.nan
+        loop._row("precheck", 0, 0.0, plan.dt_s, state, None, nan, nan, nan, nan)
+    return v, state
+
+
 def _run_phases(
     plan: SessionPlan, loop: _Loop, static: list[_Phase]
 ) -> tuple[Violation | None, bool, DeviceState | None]:
@@ -1061,18 +1123,7 @@ def _run_phases(
     loop.last_state = state
     alpha0 = loop.monitor.elbow_angle(state)
     a_start = plan.trajectory.start_angle_rad
-    if not math.isfinite(alpha0) or abs(alpha0 - a_start) > math.radians(ses.max_homing_deg):
-        shown = "unreachable" if not math.isfinite(alpha0) else f"{math.degrees(alpha0):.1f} deg"
-        return (
-            Violation(
-                "range-of-motion",
-                f"start pose check failed: the elbow is at {shown}, the motion starts at "
-                f"{math.degrees(a_start):.1f} deg (session.max_homing_deg = {ses.max_homing_deg:g})",
-            ),
-            False,
-            state,
-        )
-    v = loop.monitor.check(state, float(np.mean(state.position_rad)), alpha0, plan.dt_s)
+    v = _start_violation(plan, loop, state)  # again with the torque on
     if v is not None:
         return v, False, state
     seen: list[tuple[float, DeviceState]] = []
