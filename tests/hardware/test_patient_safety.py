@@ -165,13 +165,18 @@ def test_start_offset_sweep_never_leaves_the_range_of_motion(offset_deg, motion,
         assert not emu.servo(1).torque_on and not emu.servo(2).torque_on
 
 
+def _file_calibrated_plan(cal_file: Path):  # noqa: ANN202
+    """A short flexion whose sessions use (and update) the calibration file ``cal_file``."""
+    return prepare_session(short_scenario(
+        "pwm", "pid-thesis", f'session.calibration_file="{cal_file}"', MOTIONS["flex-20"],
+        "session.homing_speed_deg_s=30"))
+
+
 def test_the_calibration_file_tracks_the_turn_count_across_sessions(tmp_path):
     """Two sessions in a row on one calibration file: each torque change re-bases Present
     Position within one turn; the file follows, so the second session knows the pose."""
     cal_file = tmp_path / "cal.json"
-    sc = short_scenario("pwm", "pid-thesis", f'session.calibration_file="{cal_file}"',
-                        MOTIONS["flex-20"], "session.homing_speed_deg_s=30")
-    plan = prepare_session(sc)
+    plan = _file_calibrated_plan(cal_file)
     with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
         calibrate_emulator(emu, plan, 0.0, path=cal_file)
         import threading
@@ -366,9 +371,7 @@ def test_a_torque_drop_the_host_did_not_make_keeps_the_calibration_right(tmp_pat
     """The drop re-bases servo 2's Present Position within one turn; the bus sees the jump
     with the Torque Enable change, so the file follows and the next session knows the pose."""
     cal_file = tmp_path / "cal.json"
-    sc = short_scenario("pwm", "pid-thesis", f'session.calibration_file="{cal_file}"',
-                        MOTIONS["flex-20"], "session.homing_speed_deg_s=30")
-    plan = prepare_session(sc)
+    plan = _file_calibrated_plan(cal_file)
     with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
         calibrate_emulator(emu, plan, 0.0, path=cal_file)
         _move_arm(emu, plan, -20.0)  # a few turns away from the calibration pose
