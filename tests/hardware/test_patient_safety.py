@@ -351,19 +351,33 @@ def test_a_pwm_mode_stop_leaves_goal_pwm_at_zero(tmp_path):
 def test_a_servo_losing_torque_mid_motion_stops_the_session_within_two_periods(mode, reads_back, tmp_path):
     """Failure 3: servo 2 at duty 0 while commanded for 417-474 periods went unnoticed (the
     cables keep the shafts together).  Torque Enable is in the feedback block and Present
-    PWM is compared with the command."""
+    PWM is compared with the command (pwm mode) or with the other servo's (position modes:
+    there the fault is injected while the servos drive at >= 15 % of duty; at a lower load
+    a dead stage is found once the other servo's share passes DEAD_PARTNER_DUTY)."""
+    import threading
+
     mark: dict[str, int] = {}
 
     def inject(emu, plan):  # noqa: ANN001
-        mark["tick"] = int(emu.time_s * 1e3) % 32768
-        emu.lose_torque(2, reads_back=reads_back)
+        def when_loaded() -> None:
+            end = time.monotonic() + 5
+            while time.monotonic() < end:
+                with emu._lock:
+                    if abs(emu.servo(1).pwm_out) >= 0.15 * 885 or mode == "pwm":
+                        mark["tick"] = int(emu.time_s * 1e3) % 32768
+                        emu.servo(2).lose_torque(reads_back, emu.time_s)
+                        return
+                time.sleep(0.0005)
 
-    out = run_on_emulator(short_scenario(mode), tmp_path / "t.jsonl", inject=inject, at_s=1.0)
+        threading.Thread(target=when_loaded, daemon=True).start()
+
+    out = run_on_emulator(short_scenario(mode), tmp_path / "t.jsonl", inject=inject, at_s=0.6)
     res, lg = out.result, out.log
     assert res.violation is not None and res.violation.monitor == "torque", res.reason
     assert "servo 2" in res.reason
     det = int(lg.events_named("safety-stop")[0]["period"])
-    first = _first_row_after(lg, mark["tick"])
+    # the fault acts from the servo's next 1 ms control period on
+    first = _first_row_after(lg, mark["tick"] + 1)
     assert det - first + 1 <= 2, (first, det)
 
 
