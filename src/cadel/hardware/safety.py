@@ -56,9 +56,11 @@ DISOBEY_PERIODS = 2
 #: a loaded machine may be a period late).
 DISOBEY_HISTORY = 3
 #: Position modes: a servo at 0 % while the other drives at least this duty is dead.
-#: (Both run the same PID on shafts tied by the cables, so their outputs differ by the
-#: encoder quantisation times the P gain, about 1.5 % with the converted thesis PID.)
-DEAD_PARTNER_DUTY = 0.05
+#: Two position loops on shafts tied by the cables fight a little (each holds its own
+#: goal against the other's encoder offset): healthy sessions show one servo at 0 while
+#: the other drives 8 %, so the margin is 3x that.  Below it, a dead stage that still
+#: reads Torque Enable 1 is left to the tracking-error monitor.
+DEAD_PARTNER_DUTY = 0.25
 #: An elbow-speed limit may be at most this multiple of the motors' no-load reach.
 SPEED_LIMIT_REACH_FACTOR = 10.0
 #: Allowed |Present PWM - commanded PWM| [fraction of full duty]: 2 counts of
