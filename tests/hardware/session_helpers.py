@@ -31,7 +31,11 @@ def short_scenario(mode: str = "pwm", controller: str = "pid-thesis", *extra: st
 
     The overrun monitor is disabled by its named switch except where a test sets
     ``session.safety.disabled_monitors=[]``: a loaded 2-core machine may stall a period
-    now and then.
+    now and then.  The bus watchdog is 1 s (default 0.1 s) for the same reason: the
+    in-process emulator shares the host's interpreter lock, and on a machine loaded with
+    other work a 100 ms stall of the host thread would trip it (a safe stop, but not the
+    behaviour under test).  The watchdog itself is tested with the default in
+    ``test_log.py`` and ``tools/fault_campaign.py``.
     """
     return load_scenario(
         overrides=[
@@ -40,6 +44,7 @@ def short_scenario(mode: str = "pwm", controller: str = "pid-thesis", *extra: st
             f"session.controller={controller}",
             f"session.rate_hz={RATE_HZ}",
             'session.safety.disabled_monitors=["overrun"]',
+            "session.watchdog_s=1.0",
             "session.stop_duration_s=0.05",
             *extra,
         ]

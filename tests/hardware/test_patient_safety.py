@@ -256,6 +256,7 @@ def _cli_run(emu: Emulator, plan, tmp_path: Path, *extra: str):  # noqa: ANN001
             "--set", SHORT, "--set", "session.rate_hz=100",
             "--set", 'session.safety.disabled_monitors=["overrun"]',
             "--set", f'session.calibration_file="{cal_file}"', "--set", "session.stop_duration_s=0.05",
+            "--set", "session.watchdog_s=1.0",  # see short_scenario: a loaded machine
             *[a for e in extra for a in ("--set", e)]]
     return args
 
