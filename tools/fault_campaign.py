@@ -12,8 +12,9 @@ fault is injected (an emulator fault, or a signal to the host), and the table gi
   the servos' Realtime Tick in the log) to the detection, inclusive; for a dead or
   frozen host the servos' watchdog time in periods;
 * **servos left**: what the emulated servos do 0.3 s after the host has exited;
-* **samples lost**: gaps in the log's period counter, plus (for a killed host) the
-  periods between the last logged row and the host's last packet to the servos;
+* **samples lost**: for a log the host closed, whether its period counter (which numbers
+  every period the host runs) has a gap; for a killed host, the periods between the last
+  logged row and the fault;
 * **exit**: the host's exit status.
 
 Each case has its own emulator, so the servos' 15-bit Realtime Tick (32.8 s) never
@@ -231,9 +232,8 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
     lost = "?"
     if lg.n_rows:
         contiguous = bool(np.array_equal(c["period"], np.arange(lg.n_rows)))
-        if lg.complete:
-            periods_run = int(lg.end.get("summary", {}).get("periods", lg.n_rows))
-            lost = str(periods_run - lg.n_rows) if contiguous else "gap"
+        if lg.complete:  # the host numbers every period it runs: a gap is a lost sample
+            lost = "0" if contiguous else "gap"
         elif case.host_dead and t_inject_ms is not None:
             ticks = c["tick_ms_1"].astype(float)
             last = float(np.nanmax(ticks))

@@ -248,6 +248,23 @@ def test_a_correct_start_has_a_plausible_holding_effort(tmp_path):
     assert out.log.events_named("start-pose-checked")
 
 
+def test_an_arm_far_heavier_than_the_scenario_is_refused_before_any_motion(tmp_path):
+    """The emulator carries another device than the one cadel designs with: a forearm of
+    4x the scenario's mass.  Holding it takes about 4x the model's gravity voltage (a
+    hand calculation: 0.6 V -> 2.4 V at 0 deg), beyond the 1 V tolerance."""
+    sc = short_scenario()
+    plan = prepare_session(sc)
+    heavy = plan.model.with_load(mass_kg=4.0 * plan.model.load.mass_kg)
+    with Emulator(ids=[1, 2], model=heavy, baud=BAUD, wire_timing=True, coupled=True) as emu:
+        cal = calibrate_emulator(emu, plan)
+        res = run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "h.jsonl",
+                          calibration=cal)
+    assert res.violation is not None and res.violation.monitor == "start-pose", res.reason
+    assert "implausible holding effort" in res.reason or "not held" in res.reason
+    phases = set(read_log(tmp_path / "h.jsonl").columns["phase"])
+    assert not phases & {"home", "cycle"}
+
+
 # ------------------------------------------------------------------ 2. torque off verified
 def _cli_run(emu: Emulator, plan, tmp_path: Path, *extra: str):  # noqa: ANN001
     cal_file = tmp_path / "cal.json"
@@ -291,6 +308,7 @@ def test_stuck_torque_is_named_by_the_cli_and_the_log(tmp_path, capfd):
         code = main(args)
         out, err = capfd.readouterr()
         assert code == 3, (out, err)
+        assert "safety monitors disabled on purpose (session.safety.disabled_monitors): overrun" in err
         last = [ln for ln in err.strip().splitlines() if ln][-1]
         assert last.startswith("error: DANGER: servo 2 did not confirm the torque-off"), last
         assert "motors: torque-off NOT confirmed by servo 2" in out

@@ -49,6 +49,7 @@ from typing import Any
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from cadel import units
 from cadel.errors import BusError, ConfigError, PortLostError
@@ -175,6 +176,8 @@ class DynamixelBus:
         self._gsr = None
         self._gsw: dict[str, object] = {}
         self._pwm_limit_counts = units.PWM_FULL_SCALE
+        #: Duty of the last Goal PWM written per servo (after the PWM Limit clamp).
+        self.last_duty: NDArray[np.float64] | None = None
         self._reverse_changed: set[int] = set()
         self.last_error = ""
 
@@ -591,9 +594,10 @@ class DynamixelBus:
                 f"command kind must be one of {sorted(self._gsw)}, got {command.kind!r}"
             )
         gsw.clearParam()  # type: ignore[attr-defined]
+        counts = [self.pwm_counts(v) for v in value] if command.kind == "pwm" else []
         for k, dxl_id in enumerate(s.ids):
             if command.kind == "pwm":
-                data = xl430.encode_value(self.pwm_counts(value[k]), 2)
+                data = xl430.encode_value(counts[k], 2)
             elif command.kind == "position":
                 data = xl430.encode_value(self._goal_ticks(value[k], k), 4)
             else:
@@ -613,6 +617,8 @@ class DynamixelBus:
             raise BusError(
                 f"sync write to servos {list(s.ids)} failed ({self._ph.getTxRxResult(res)})"
             )
+        self.last_duty = (np.array(counts, dtype=float) / units.PWM_FULL_SCALE
+                          if command.kind == "pwm" else None)
 
     def pwm_counts(self, voltage_v: float) -> int:
         """Goal PWM [counts] a voltage command becomes (clamped to the PWM Limit)."""

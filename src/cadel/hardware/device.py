@@ -288,6 +288,8 @@ class SimulatedDevice:
         self._hold = False
         self._t_ms = 0.0
         self._setup: DeviceSetup | None = None
+        #: Duty of the last command after the PWM limit (what the motors were told).
+        self.last_duty: FloatArray | None = None
 
     def open(self, setup: DeviceSetup) -> DeviceInfo:
         if setup.mode != "pwm":
@@ -331,6 +333,7 @@ class SimulatedDevice:
             )
         lim = self.model.supply_voltage_v * (self._setup.pwm_limit if self._setup else 1.0)
         self._u = np.clip(np.asarray(command.value, dtype=float), -lim, lim).reshape(1, -1)
+        self.last_duty = self._u[0] / self.model.supply_voltage_v
 
     def stop(self, hold: bool, max_passive_speed_rad_s: float = math.inf) -> StopReport:
         self._u = np.zeros_like(self._u)

@@ -61,7 +61,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cadel import units
 from cadel.config import Scenario
 from cadel.errors import BusError, ConfigError, PortLostError
 from cadel.hardware.calibration import (
@@ -407,7 +406,6 @@ class _Loop:
         self.last_state: DeviceState | None = None
         self.last_progress = 0.0
         self.elapsed_ref = 0.0
-        self.supply_v = plan.setup.supply_voltage_v
 
     # -- timing
     def _wait(self) -> float:
@@ -444,14 +442,8 @@ class _Loop:
         except BusError as err:
             self.monitor.commanded_duty(None)
             return str(err), isinstance(err, PortLostError)
-        if cmd.kind == "pwm":
-            counts = getattr(self.dev, "pwm_counts", None)
-            if counts is not None:
-                duty = np.array([counts(v) for v in cmd.value], dtype=float) / units.PWM_FULL_SCALE
-            else:
-                lim = self.plan.setup.pwm_limit
-                duty = np.clip(np.asarray(cmd.value, dtype=float) / self.supply_v, -lim, lim)
-            self.monitor.commanded_duty(duty)
+        if cmd.kind == "pwm":  # the duty the device wrote, after its own PWM Limit clamp
+            self.monitor.commanded_duty(getattr(self.dev, "last_duty", None))
         return "", False
 
     def _command(self, phase: _Phase, j: int, t_s: float, state: DeviceState) -> Command | None:
@@ -838,9 +830,10 @@ def _establish_pose(
         hint=hint,
     )
     zero = dev.apply_calibration(calibration.zero_ticks)
-    calibration = calibration.with_zero_ticks(zero)
-    if cal_path is not None:
-        calibration.save(cal_path)  # the frame re-based by open(), for the next session
+    if zero != calibration.zero_ticks:
+        calibration = calibration.with_zero_ticks(zero)
+        if cal_path is not None:
+            calibration.save(cal_path)  # the frame re-based by open(), for the next session
     when = calibration.created_utc
     return f"calibration {cal_path or '(given)'} of {when}", calibration, cal_path
 
@@ -1036,7 +1029,7 @@ def _settle_phase(alpha0: float, duration_s: float, model: DeviceModel) -> _Phas
 
 
 def _check_settle(
-    plan: SessionPlan, alpha0: float, seen: list[tuple[float, DeviceState]]
+    plan: SessionPlan, monitor: SafetyMonitor, alpha0: float, seen: list[tuple[float, DeviceState]]
 ) -> Violation | None:
     """Start-pose plausibility after the settle phase (independent of the assumed zero's turn).
 
@@ -1049,8 +1042,7 @@ def _check_settle(
     """
     if not seen:
         return None
-    mon = SafetyMonitor(plan.limits, plan.model.geometry, plan.setup.ids)
-    alphas = np.array([mon.elbow_angle(s) for _, s in seen])
+    alphas = np.array([monitor.elbow_angle(s) for _, s in seen])
     drift = float(np.max(np.abs(alphas - alpha0)))
     if drift > SETTLE_HOLD_TOLERANCE_RAD:
         return Violation(
@@ -1132,7 +1124,7 @@ def _run_phases(
     v, interrupted, st = loop.run_phase(settle, observe=lambda t, s: seen.append((t, s)))
     if v is not None or interrupted:
         return v, interrupted, st
-    v = _check_settle(plan, alpha0, seen)
+    v = _check_settle(plan, loop.monitor, alpha0, seen)
     if v is not None:
         return v, False, loop.last_state
     loop.log.event("start-pose-checked", elbow_angle_deg=math.degrees(alpha0), period=loop.k)
