@@ -522,9 +522,12 @@ def test_a_lost_bus_is_a_communication_stop_with_an_end_event(tmp_path, capfd):
         assert lg.complete and lg.end["monitor"] == "communication"
         stops = lg.events_named("safety-stop")
         assert stops and "serial port" in stops[0]["reason"]
-        # detected in the first period after the unplug
-        bad = np.nonzero(lg.columns["ok"] == 0)[0]
-        assert int(stops[0]["period"]) == int(bad[0])
+        # detected in the first period after the unplug, by its read or by its write:
+        # every earlier period read and wrote, the detecting one did not do both
+        det = int(stops[0]["period"])
+        c = lg.columns
+        assert np.all(c["ok"][:det] == 1) and np.all(np.isfinite(c["command_1"][:det]))
+        assert c["ok"][det] == 0 or np.isnan(c["command_1"][det])
 
 
 # ------------------------------------------------------------------ 5. SIGTERM / SIGHUP
