@@ -1037,8 +1037,9 @@ def _check_settle(
       (reversed motor leads, a loose cable, a servo fighting the other);
     * the holding effort is plausible: each motor's mean Present PWM voltage over the
       second half matches the gravity-holding voltage the model predicts at the
-      established pose within ``session.safety.max_holding_voltage_error_v`` (no arm in
-      the cuffs, a cable off its pulley, a wrong forearm mass, reversed leads).
+      established pose within ``session.safety.max_holding_voltage_error_v`` (reversed
+      leads, a forearm far heavier than the scenario's; with the default 1 V an empty
+      cuff, 0.6 V below the model at the default device, is not caught).
     """
     if not seen:
         return None
