@@ -26,8 +26,8 @@ import time
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
 from cadel.hardware import protocol as p
-from cadel.hardware.emulator import spawn_emulator_process
 from cadel.hardware import xl430
+from cadel.hardware.emulator import spawn_emulator_process
 
 BAUD = 1_000_000
 IDS = (1, 2)
@@ -38,8 +38,9 @@ def bus_limited_rate_hz(return_delay: int) -> tuple[float, int]:
     """Cycles/s if only wire time and return delays counted, and bytes per cycle."""
     sync_read = len(p.encode_instruction(p.sync_read(READ_ADDR, READ_LEN, IDS)))
     status = len(p.encode_status(p.StatusPacket(1, 0, bytes(READ_LEN))))
-    sync_write = len(p.encode_instruction(
-        p.sync_write(116, 4, [(i, (2048).to_bytes(4, "little")) for i in IDS])))
+    sync_write = len(
+        p.encode_instruction(p.sync_write(116, 4, [(i, (2048).to_bytes(4, "little")) for i in IDS]))
+    )
     n_bytes = sync_read + len(IDS) * status + sync_write
     cycle_s = n_bytes * 10 / BAUD + len(IDS) * xl430.return_delay_s(return_delay)
     return 1.0 / cycle_s, n_bytes
@@ -69,14 +70,20 @@ def main() -> int:
         if not port.setBaudRate(BAUD):
             raise SystemExit(f"could not open {port_name}")
         ph = PacketHandler(2.0)
-        print(f"emulator {port_name}, 2 x XL430 at {BAUD} baud, wire timing on, {args.cycles} cycles")
-        print(f"{'RDT':>5} {'measured Hz':>12} {'bus-limited Hz':>15} {'ratio':>6} {'bytes':>6} {'fails':>6}")
+        print(
+            f"emulator {port_name}, 2 x XL430 at {BAUD} baud, wire timing on, {args.cycles} cycles"
+        )
+        print(
+            f"{'RDT':>5} {'measured Hz':>12} {'bus-limited Hz':>15} {'ratio':>6} {'bytes':>6} {'fails':>6}"
+        )
         for rdt in (250, 0):
             for i in IDS:
                 ph.write1ByteTxRx(port, i, 9, rdt)
             rate, fails = measure(port, ph, args.cycles)
             limit, n_bytes = bus_limited_rate_hz(rdt)
-            print(f"{rdt:>5} {rate:>12.0f} {limit:>15.0f} {rate / limit:>6.2f} {n_bytes:>6} {fails:>6}")
+            print(
+                f"{rdt:>5} {rate:>12.0f} {limit:>15.0f} {rate / limit:>6.2f} {n_bytes:>6} {fails:>6}"
+            )
         port.closePort()
     finally:
         proc.terminate()

@@ -1,7 +1,7 @@
 """Loop rate and jitter of the pwm-mode session loop against the emulator at 1 Mbps.
 
 Runs ``cadel emulate --ids 1,2 --baud 1000000 --wire-timing --coupled`` in a subprocess
-(its own GIL, as a real bus is its own hardware), then runs ``cadel.hardware.session``
+(its own GIL, as a real bus is its own hardware), then runs ``cadel.session``
 sessions in pwm mode (controller pid-thesis, a 4.5 s cycle) at several target rates,
 and prints per target: the achieved rate, the median and 99th-percentile control period
 and the ratio of the achieved rate to the bus-limited rate and to the device layer
@@ -30,11 +30,11 @@ import numpy as np
 
 from cadel.config import load_scenario
 from cadel.hardware import protocol as p
-from cadel.hardware.emulator import spawn_emulator_process
-from cadel.hardware.calibration import calibrate_bus
 from cadel.hardware.bus import FEEDBACK_LENGTH, INDIRECT_DATA_1, DynamixelBus
+from cadel.hardware.calibration import calibrate_bus
+from cadel.hardware.emulator import spawn_emulator_process
 from cadel.hardware.log import read_log
-from cadel.hardware.session import prepare_session, run_session
+from cadel.session import prepare_session, run_session
 
 BAUD = 1_000_000
 IDS = (1, 2)
@@ -60,13 +60,13 @@ def transaction_rate_hz(port: str, cycles: int = 400) -> float:
 
     import numpy as np
 
-    from cadel.hardware.device import Command, DeviceSetup
+    from cadel.hardware.device import DeviceSetup, PwmCommand
 
     bus = DynamixelBus(port, BAUD)
     bus.open(DeviceSetup(mode="pwm", ids=IDS, mount_signs=(1, -1)))
     bus.assume_zero_here()  # the emulated arm rests at its zero pose
     bus.enable()
-    zero = Command("pwm", np.zeros(len(IDS)))
+    zero = PwmCommand(np.zeros(len(IDS)))
     t0 = time.perf_counter()
     for _ in range(cycles):
         bus.read()
@@ -90,10 +90,14 @@ def main() -> None:
     )
     try:
         raw = transaction_rate_hz(port)
-        print(f"device layer alone (read + write back to back): {raw:.0f} Hz "
-              f"= {raw / bus_hz:.3f} x bus-limited")
-        print(f"{'target':>8} {'achieved':>9} {'median':>9} {'p99':>9} {'max':>9} "
-              f"{'ratio to bus':>13} {'to device':>10} {'end':>10}")
+        print(
+            f"device layer alone (read + write back to back): {raw:.0f} Hz "
+            f"= {raw / bus_hz:.3f} x bus-limited"
+        )
+        print(
+            f"{'target':>8} {'achieved':>9} {'median':>9} {'p99':>9} {'max':>9} "
+            f"{'ratio to bus':>13} {'to device':>10} {'end':>10}"
+        )
         with tempfile.TemporaryDirectory() as tmp:
             for rate in [float(r) for r in args.rates.split(",")]:
                 sc = load_scenario(
@@ -110,10 +114,13 @@ def main() -> None:
                 log = Path(tmp) / f"bench-{rate:g}.jsonl"
                 cal_bus = DynamixelBus(port, BAUD)
                 cal_bus.open(plan.setup)
-                cal = calibrate_bus(cal_bus, sc, plan.model, plan.model.geometry.zero_elbow_angle_rad)
+                cal = calibrate_bus(
+                    cal_bus, sc, plan.model, plan.model.geometry.zero_elbow_angle_rad
+                )
                 cal_bus.close()
-                res = run_session(plan, device=DynamixelBus(port, BAUD), log_path=log,
-                                  calibration=cal)
+                res = run_session(
+                    plan, device=DynamixelBus(port, BAUD), log_path=log, calibration=cal
+                )
                 lg = read_log(log)
                 per = lg.columns["loop_period_s"][lg.columns["phase"] == "cycle"][1:]
                 med, p99, mx = np.median(per), np.percentile(per, 99), np.max(per)

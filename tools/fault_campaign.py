@@ -49,7 +49,7 @@ from cadel.hardware.bus import DynamixelBus
 from cadel.hardware.calibration import calibrate_bus
 from cadel.hardware.emulator import Emulator
 from cadel.hardware.log import read_log
-from cadel.hardware.session import max_passive_speed_rad_s, prepare_session
+from cadel.session import max_passive_speed_rad_s, prepare_session
 
 BAUD = 1_000_000
 RATE_HZ = 100.0
@@ -88,65 +88,97 @@ class Outcome:
 
 
 def _push(delta_deg: float) -> Callable[[Emulator, subprocess.Popen[str], object], None]:
-    def inject(emu: Emulator, proc: subprocess.Popen[str], plan) -> None:  # noqa: ANN001
+    def inject(emu: Emulator, proc: subprocess.Popen[str], plan) -> None:
         g = plan.model.geometry
         with emu._lock:
             a = emu.physics.elbow_angle_rad
-            emu.physics.x[0, 0] += float(g.motor_angle(a + math.radians(delta_deg)) - g.motor_angle(a))
+            emu.physics.x[0, 0] += float(
+                g.motor_angle(a + math.radians(delta_deg)) - g.motor_angle(a)
+            )
+
     return inject
 
 
-def _spin(emu: Emulator, proc: subprocess.Popen[str], plan) -> None:  # noqa: ANN001
+def _spin(emu: Emulator, proc: subprocess.Popen[str], plan) -> None:
     def keep() -> None:
         end = time.monotonic() + 0.3
         while time.monotonic() < end and emu.servo(1).torque_on:
             with emu._lock:
                 emu.physics.x[0, 1] = 40.0
             time.sleep(0.001)
+
     threading.Thread(target=keep, daemon=True).start()
 
 
-def _slip(emu: Emulator, proc: subprocess.Popen[str], plan) -> None:  # noqa: ANN001
+def _slip(emu: Emulator, proc: subprocess.Popen[str], plan) -> None:
     with emu._lock:
         emu.servo(2).fw.turn_offset_ticks += 2048
 
 
 def _signal(name: str) -> Callable[[Emulator, subprocess.Popen[str], object], None]:
-    def inject(emu: Emulator, proc: subprocess.Popen[str], plan) -> None:  # noqa: ANN001
+    def inject(emu: Emulator, proc: subprocess.Popen[str], plan) -> None:
         proc.send_signal(getattr(signal, name))
+
     return inject
 
 
-def _freeze(emu: Emulator, proc: subprocess.Popen[str], plan) -> None:  # noqa: ANN001
+def _freeze(emu: Emulator, proc: subprocess.Popen[str], plan) -> None:
     proc.send_signal(signal.SIGSTOP)
     time.sleep(1.0)
     proc.send_signal(signal.SIGCONT)
 
 
 CASES: tuple[Case, ...] = (
-    Case("hw-error", "hardware error (overload, servo 1)",
-         lambda e, p, pl: e.raise_hardware_error(1, xl430.HardwareErrorBit.OVERLOAD)),
+    Case(
+        "hw-error",
+        "hardware error (overload, servo 1)",
+        lambda e, p, pl: e.raise_hardware_error(1, xl430.HardwareErrorBit.OVERLOAD),
+    ),
     Case("voltage", "supply sag to 8 V", lambda e, p, pl: e.set_supply_voltage(8.0)),
     Case("heat", "overheating (+43 K, servo 1)", lambda e, p, pl: e.heat(1, 43.0)),
     Case("packets", "status packets lost (servo 2)", lambda e, p, pl: e.drop_responses(8, 2)),
     Case("slip", "encoder slip of half a turn (servo 2)", _slip),
-    Case("push", "arm pushed 25 deg by the patient", _push(-25.0),
-         extra=("patient.range_of_motion_deg=[-10.0, 35.0]", "session.safety.range_margin_deg=0.5")),
+    Case(
+        "push",
+        "arm pushed 25 deg by the patient",
+        _push(-25.0),
+        extra=("patient.range_of_motion_deg=[-10.0, 35.0]", "session.safety.range_margin_deg=0.5"),
+    ),
     Case("runaway", "runaway (shaft kept at 40 rad/s)", _spin),
-    Case("late", "a slow bus: answers 30 ms late (overrun limit 3 periods)",
-         lambda e, p, pl: e.delay_responses(0.03, 50, 2),
-         extra=("session.safety.disabled_monitors=[]", "session.safety.overrun_factor=3")),
-    Case("torque-lost", "torque lost mid-motion, reads 0 (servo 2)",
-         lambda e, p, pl: e.lose_torque(2, reads_back="off")),
-    Case("dead-output", "dead output stage, Torque Enable reads 1 (servo 2)",
-         lambda e, p, pl: e.lose_torque(2, reads_back="on")),
+    Case(
+        "late",
+        "a slow bus: answers 30 ms late (overrun limit 3 periods)",
+        lambda e, p, pl: e.delay_responses(0.03, 50, 2),
+        extra=("session.safety.disabled_monitors=[]", "session.safety.overrun_factor=3"),
+    ),
+    Case(
+        "torque-lost",
+        "torque lost mid-motion, reads 0 (servo 2)",
+        lambda e, p, pl: e.lose_torque(2, reads_back="off"),
+    ),
+    Case(
+        "dead-output",
+        "dead output stage, Torque Enable reads 1 (servo 2)",
+        lambda e, p, pl: e.lose_torque(2, reads_back="on"),
+    ),
     Case("power-cycle", "servo 2 power-cycled mid-motion", lambda e, p, pl: e.power_cycle(2)),
-    Case("stuck", "stuck torque, obeys Goal PWM 0 (servo 2), then SIGTERM", _signal("SIGTERM"),
-         before=lambda e, pl: e.stick_torque(2, reads_back="on")),
-    Case("welded", "output stage welded mid-motion, ignores everything (servo 2)",
-         lambda e, p, pl: e.stick_torque(2, reads_back="on", obeys_goal_pwm=False)),
-    Case("leads", "reversed motor leads (servo 2), wired so at start", None,
-         before=lambda e, pl: e.reverse_leads(2)),
+    Case(
+        "stuck",
+        "stuck torque, obeys Goal PWM 0 (servo 2), then SIGTERM",
+        _signal("SIGTERM"),
+        before=lambda e, pl: e.stick_torque(2, reads_back="on"),
+    ),
+    Case(
+        "welded",
+        "output stage welded mid-motion, ignores everything (servo 2)",
+        lambda e, p, pl: e.stick_torque(2, reads_back="on", obeys_goal_pwm=False),
+    ),
+    Case(
+        "leads",
+        "reversed motor leads (servo 2), wired so at start",
+        None,
+        before=lambda e, pl: e.reverse_leads(2),
+    ),
     Case("bus-lost", "bus lost (USB adapter unplugged)", lambda e, p, pl: e.unplug()),
     Case("sigterm", "SIGTERM to the host", _signal("SIGTERM")),
     Case("sighup", "SIGHUP to the host", _signal("SIGHUP")),
@@ -176,8 +208,20 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
         bus.close()
         if case.before is not None:
             case.before(emu, plan)
-        args = [python, "-m", "cadel.cli.main", "run", "--port", emu.port, "--baud", str(BAUD),
-                "--log", str(log), "--set", f'session.calibration_file="{cal}"']
+        args = [
+            python,
+            "-m",
+            "cadel.cli.main",
+            "run",
+            "--port",
+            emu.port,
+            "--baud",
+            str(BAUD),
+            "--log",
+            str(log),
+            "--set",
+            f'session.calibration_file="{cal}"',
+        ]
         for o in (*BASE, *case.extra):
             args += ["--set", o]
         proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -218,7 +262,11 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
             elif v <= 0.05:
                 move = "still"
             else:
-                move = f"undriven, arm sagging {v:.1f} rad/s" if v <= passive else f"moving {v:.1f} rad/s"
+                move = (
+                    f"undriven, arm sagging {v:.1f} rad/s"
+                    if v <= passive
+                    else f"moving {v:.1f} rad/s"
+                )
             wd = ", watchdog tripped" if s.mem[98] == 0xFF else ""
             servos.append(f"{i}: {state}, {move}{wd}")
     lg = read_log(log)
@@ -228,7 +276,9 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
         for i in (1, 2):
             w = np.abs(c[f"omega_rad_s_{i}"][after].astype(float))
             if np.nanmax(w) > passive:
-                servos.append(f"log: servo {i} driven at up to {np.nanmax(w):.1f} rad/s after the stop")
+                servos.append(
+                    f"log: servo {i} driven at up to {np.nanmax(w):.1f} rad/s after the stop"
+                )
     lost = "?"
     if lg.n_rows:
         contiguous = bool(np.array_equal(c["period"], np.arange(lg.n_rows)))
@@ -237,7 +287,9 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
         elif case.host_dead and t_inject_ms is not None:
             ticks = c["tick_ms_1"].astype(float)
             last = float(np.nanmax(ticks))
-            lost = str(max(0, int(round((t_inject_ms - last) / dt_ms)) - 1)) if contiguous else "gap"
+            lost = (
+                str(max(0, int(round((t_inject_ms - last) / dt_ms)) - 1)) if contiguous else "gap"
+            )
     first = None
     if t_inject_ms is not None and lg.n_rows:
         # the first period after the fault: the one after the last good reading before it
@@ -260,8 +312,11 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
         monitor += f"; stop verification: servo {unconf[0]['servos']} not confirmed"
     if case.host_dead:
         monitor = "servos' bus watchdog (host dead)"
-        periods = (f"{math.ceil((trip_ms - t_inject_ms) / dt_ms)} (watchdog {plan.scenario.session.watchdog_s:g} s)"
-                   if trip_ms is not None and t_inject_ms is not None else "?")
+        periods = (
+            f"{math.ceil((trip_ms - t_inject_ms) / dt_ms)} (watchdog {plan.scenario.session.watchdog_s:g} s)"
+            if trip_ms is not None and t_inject_ms is not None
+            else "?"
+        )
     elif det is not None and first is not None:
         n = det - first + 1
         periods = str(n) if n >= 1 else "<1 (within the period under way)"
@@ -276,14 +331,23 @@ def run_case(case: Case, tmp: Path, python: str) -> Outcome:
         periods = f"{det + 1} (from the start, before any motion)"
     else:
         periods = "-"
-    return Outcome(case, monitor, periods, "; ".join(servos), lost, proc.returncode, reason,
-                   {"stderr_last": (err.strip().splitlines() or [""])[-1]})
+    return Outcome(
+        case,
+        monitor,
+        periods,
+        "; ".join(servos),
+        lost,
+        proc.returncode,
+        reason,
+        {"stderr_last": (err.strip().splitlines() or [""])[-1]},
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", default="", help="comma-separated case keys: " +
-                    ",".join(c.key for c in CASES))
+    ap.add_argument(
+        "--only", default="", help="comma-separated case keys: " + ",".join(c.key for c in CASES)
+    )
     ap.add_argument("--markdown", action="store_true", help="print a Markdown table")
     args = ap.parse_args()
     keys = [k for k in args.only.split(",") if k]
@@ -297,17 +361,25 @@ def main() -> None:
             t = time.monotonic()
             o = run_case(case, Path(d), sys.executable)
             rows.append(o)
-            print(f"[{time.monotonic() - t:5.1f} s] {case.label}: {o.monitor}, {o.periods} periods, "
-                  f"servos {o.servos}, lost {o.lost}, exit {o.exit}", file=sys.stderr, flush=True)
+            print(
+                f"[{time.monotonic() - t:5.1f} s] {case.label}: {o.monitor}, {o.periods} periods, "
+                f"servos {o.servos}, lost {o.lost}, exit {o.exit}",
+                file=sys.stderr,
+                flush=True,
+            )
             print(f"           host: {o.extra['stderr_last']}", file=sys.stderr, flush=True)
     if args.markdown:
         print("| fault | monitor | periods to stop | servos left | samples lost | exit |")
         print("|---|---|---|---|---|---|")
         for o in rows:
-            print(f"| {o.case.label} | {o.monitor} | {o.periods} | {o.servos} | {o.lost} | {o.exit} |")
+            print(
+                f"| {o.case.label} | {o.monitor} | {o.periods} | {o.servos} | {o.lost} | {o.exit} |"
+            )
     else:
         for o in rows:
-            print(f"{o.case.label:55s} {o.monitor:45s} {o.periods:>12s} {o.lost:>4s} {o.exit}  {o.servos}")
+            print(
+                f"{o.case.label:55s} {o.monitor:45s} {o.periods:>12s} {o.lost:>4s} {o.exit}  {o.servos}"
+            )
 
 
 if __name__ == "__main__":

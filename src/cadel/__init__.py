@@ -5,12 +5,37 @@ design controllers, simulate them, run them on servos.
 
 >>> import cadel
 >>> scenario = cadel.load_scenario()          # the built-in default device
+
+``import cadel`` itself is light (``cadel --version`` loads nothing of the library):
+the names below are imported from their subpackage on first use (PEP 562).
 """
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
 
-from cadel.config import Scenario, load_scenario  # noqa: E402
+from cadel._version import __version__
+
+#: public name -> the module it comes from
+_LAZY = {
+    "Scenario": "cadel.config",
+    "load_scenario": "cadel.config",
+}
 
 __all__ = ["Scenario", "load_scenario", "__version__"]
+
+if TYPE_CHECKING:
+    from cadel.config import Scenario, load_scenario
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'cadel' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

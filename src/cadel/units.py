@@ -23,8 +23,14 @@ from numpy.typing import ArrayLike, NDArray
 
 TWO_PI = 2.0 * math.pi
 
-#: Standard gravity [m/s^2].
-GRAVITY_M_S2 = 9.80665
+#: Standard gravity [m/s^2] (CGPM 1901, exact): the default of the model's local gravity
+#: (``device.gravity_m_s2``, :attr:`cadel.model.load.ForearmLoad.gravity_m_s2`), not a
+#: value the physics reads directly.
+STANDARD_GRAVITY_M_S2 = 9.80665
+#: Local gravity accepted on the Earth's surface [m/s^2]: 9.780 at the equator to 9.832
+#: at the poles at sea level, less about 0.003 per km of altitude; the bounds leave a
+#: margin on both sides and reject a mistyped value (98.1, 0.981, 32.2 ft/s^2).
+EARTH_GRAVITY_RANGE_M_S2: tuple[float, float] = (9.7, 9.9)
 
 #: Encoder ticks per output-shaft revolution.
 TICKS_PER_REV = 4096

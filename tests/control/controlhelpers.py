@@ -46,7 +46,10 @@ def simulate(
     ctrl.reset(batch)
     th = np.empty((t.size, batch))
     us = np.empty((t.size, batch))
-    d = np.broadcast_to(np.asarray(load_torque, dtype=float), (t.size,) if np.ndim(load_torque) <= 1 else np.shape(load_torque))
+    d = np.broadcast_to(
+        np.asarray(load_torque, dtype=float),
+        (t.size,) if np.ndim(load_torque) <= 1 else np.shape(load_torque),
+    )
     for k in range(t.size):
         r = [np.broadcast_to(np.asarray(c[k], dtype=float), (batch,)) for c in ref]
         dk = np.broadcast_to(np.asarray(d[k], dtype=float), (batch,))

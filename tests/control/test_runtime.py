@@ -4,30 +4,34 @@ import math
 
 import numpy as np
 import pytest
+from controlhelpers import quintic, simulate
 
 from cadel.control.analysis import closed_loop
 from cadel.control.base import Controller, LinearController, Measurement, Reference
+from cadel.control.error_space import constant_plus_sine_exosystem
 from cadel.control.factory import design_controller
 from cadel.control.observer import luenberger_observer, observer_poles
 from cadel.control.poles import poles_from_specs
 from cadel.control.realize import servo_controller
-from cadel.control.servo import constant_plus_sine_exosystem
 from cadel.control.specs import Specs
 from cadel.control.statefeedback import design_servo_poles
 from cadel.errors import ConfigError
 from cadel.model.linear import motor_plant
-from controlhelpers import quintic, simulate
 
 SPEC = Specs(0.15, 0.05).second_order()
 
 
 def _servo(plant, **kw):
-    return design_controller({"name": "s", "method": "servo-poles-spec", **kw}, plant, dt_s=1e-3, u_max_v=12.0)
+    return design_controller(
+        {"name": "s", "method": "servo-poles-spec", **kw}, plant, dt_s=1e-3, u_max_v=12.0
+    )
 
 
 @pytest.mark.parametrize("method", ["pid-frequency", "servo-poles-spec", "servo-lqr-thesis"])
 def test_batch_of_identical_rows_equals_single_runs(plant, method):
-    d = design_controller({"name": "c", "method": method, "feedforward": True}, plant, dt_s=1e-3, u_max_v=12.0)
+    d = design_controller(
+        {"name": "c", "method": method, "feedforward": True}, plant, dt_s=1e-3, u_max_v=12.0
+    )
     t = np.arange(0, 0.5, 1e-3)
     ref = quintic(t, 0.3, 1.5)  # saturates at the start
     th1, u1 = simulate(d.controller, plant, t, ref, batch=1)
@@ -53,13 +57,23 @@ def test_batch_rows_are_independent(plant):
 def test_zoh_maps_the_internal_model_poles_exactly(plant):
     w0, dt = 1.3, 0.004
     d = _servo(plant, exosystem_frequency_rad_s=w0)
-    ctrl = LinearController("x", d.controller.A, d.controller.B, d.controller.C, d.controller.D, d.controller.L,
-                            dt_s=dt, u_max_v=12.0)
+    ctrl = LinearController(
+        "x",
+        d.controller.A,
+        d.controller.B,
+        d.controller.C,
+        d.controller.D,
+        d.controller.L,
+        dt_s=dt,
+        u_max_v=12.0,
+    )
     ev = np.linalg.eigvals(ctrl.Ad)
     for root in (0.0, 1j * w0, -1j * w0):
         assert np.min(np.abs(ev - np.exp(root * dt))) < 1e-12
     # the exact discretisation of the integrator is not the same as Tustin's on other poles
-    tus = LinearController("x", ctrl.A, ctrl.B, ctrl.C, ctrl.D, ctrl.L, dt_s=dt, u_max_v=12.0, discretization="tustin")
+    tus = LinearController(
+        "x", ctrl.A, ctrl.B, ctrl.C, ctrl.D, ctrl.L, dt_s=dt, u_max_v=12.0, discretization="tustin"
+    )
     i = np.eye(ctrl.n_states)
     np.testing.assert_allclose(tus.Ad, np.linalg.solve(i - ctrl.A * dt / 2, i + ctrl.A * dt / 2))
 
@@ -80,7 +94,7 @@ def test_velocity_is_required_only_when_used(plant):
     m = _servo(plant, observer="measured").controller
     assert m.uses_velocity
     m.reset()
-    with pytest.raises(ConfigError, match="measurement.omega"):
+    with pytest.raises(ConfigError, match=r"measurement\.omega"):
         m.step(meas, ref)
     lu = _servo(plant, observer="luenberger").controller
     assert not lu.uses_velocity
@@ -106,7 +120,9 @@ def test_feedforward_cuts_the_peak_tracking_error_tenfold(which, spec, request):
     ref = quintic(t, 3.0, math.radians(60.0))
     peaks = {}
     for ff in (False, True):
-        d = design_controller({"name": "c", **spec, "feedforward": ff}, plant, dt_s=1e-3, u_max_v=12.0)
+        d = design_controller(
+            {"name": "c", **spec, "feedforward": ff}, plant, dt_s=1e-3, u_max_v=12.0
+        )
         th, _ = simulate(d.controller, plant, t, ref)
         peaks[ff] = np.max(np.abs(th[:, 0] - ref[0]))
     assert peaks[True] * 10 <= peaks[False], peaks
@@ -120,8 +136,12 @@ def test_gravity_compensation_removes_the_static_error_of_a_pd():
     ref = tuple(np.zeros(t.size) for _ in range(4))
     err = {}
     for g in (False, True):
-        d = design_controller({"name": "pd", "method": "pd-gravity", "gravity_compensation": g}, plant,
-                              dt_s=1e-3, u_max_v=12.0)
+        d = design_controller(
+            {"name": "pd", "method": "pd-gravity", "gravity_compensation": g},
+            plant,
+            dt_s=1e-3,
+            u_max_v=12.0,
+        )
         th, _ = simulate(d.controller, plant, t, ref, load_torque=0.3)
         err[g] = abs(th[-1, 0])
     assert err[False] > 1e-3
@@ -135,7 +155,9 @@ def test_luenberger_observer_keeps_the_servo_poles_and_adds_its_own(plant):
     obs_poles = observer_poles(150.0)
     ob = luenberger_observer(plant, obs_poles)
     np.testing.assert_allclose(np.sort_complex(ob.poles), np.sort_complex(obs_poles), rtol=1e-9)
-    ctrl = servo_controller("s", d, plant, dt_s=1e-3, u_max_v=12.0, velocity_source="luenberger", observer=ob)
+    ctrl = servo_controller(
+        "s", d, plant, dt_s=1e-3, u_max_v=12.0, velocity_source="luenberger", observer=ob
+    )
     got = np.sort_complex(closed_loop(ctrl, plant).poles)
     want = np.sort_complex(np.concatenate([poles, obs_poles]))
     np.testing.assert_allclose(got, want, rtol=1e-6)

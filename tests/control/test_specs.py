@@ -48,8 +48,15 @@ def test_dominant_poles_are_the_prototype_roots():
     assert s.dominant_poles[0] == np.conj(s.dominant_poles[1])
 
 
-@pytest.mark.parametrize("ts,mp,field", [(0.15, 1.5, "overshoot"), (0.15, 0.0, "overshoot"), (-1.0, 0.05, "settling_time_s"),
-                                         (math.nan, 0.05, "settling_time_s")])
+@pytest.mark.parametrize(
+    "ts,mp,field",
+    [
+        (0.15, 1.5, "overshoot"),
+        (0.15, 0.0, "overshoot"),
+        (-1.0, 0.05, "settling_time_s"),
+        (math.nan, 0.05, "settling_time_s"),
+    ],
+)
 def test_invalid_specs_name_the_field(ts, mp, field):
     with pytest.raises(ConfigError, match=field):
         Specs(ts, mp)

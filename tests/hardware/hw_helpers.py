@@ -31,7 +31,7 @@ class Sdk:
 
     def r(self, dxl_id: int, addr: int, size: int, signed: bool = False) -> int:
         fn = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx, 4: self.ph.read4ByteTxRx}[size]
-        value, res, err = fn(self.port, dxl_id, addr)
+        value, res, _err = fn(self.port, dxl_id, addr)
         assert res == 0, self.ph.getTxRxResult(res)
         if signed and value >> (8 * size - 1):
             value -= 1 << (8 * size)
@@ -48,5 +48,3 @@ def open_sdk(emu: Emulator, baud: int = BAUD) -> Sdk:
     port = PortHandler(emu.port)
     assert port.setBaudRate(baud)
     return Sdk(emu, port, PacketHandler(2.0))
-
-

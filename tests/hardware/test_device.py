@@ -9,15 +9,22 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from hw_helpers import BAUD
 
 from cadel.errors import BusError, ConfigError
 from cadel.hardware import xl430
 from cadel.hardware.bus import FEEDBACK_LENGTH, DynamixelBus, latency_warning, usb_latency_timer_ms
-from cadel.hardware.device import Command, Device, DeviceSetup, SimulatedDevice
-from cadel.hardware.emulator import Emulator
+from cadel.hardware.device import (
+    Device,
+    DeviceSetup,
+    PositionCommand,
+    ProfileCommand,
+    PwmCommand,
+    SimulatedDevice,
+)
+from cadel.hardware.emulator import Emulator, LockstepClock
 from cadel.model import default_device_model
-
-from hw_helpers import BAUD
+from cadel.session.runner import IN_PROCESS_LATENCY_TIMER_MS
 
 
 @pytest.fixture(params=["simulated", "emulated"])
@@ -28,8 +35,11 @@ def device(request) -> Iterator[tuple[Device, Emulator | None]]:
         yield dev, None
         dev.close()
         return
-    with Emulator(ids=[1, 2], model=model, baud=BAUD, coupled=True) as emu:
-        dev = DynamixelBus(emu.port, BAUD)
+    # lock-step: the emulated arm does not sag while a loaded machine delays the host
+    with Emulator(ids=[1, 2], model=model, baud=BAUD, coupled=True, lockstep=True) as emu:
+        dev = DynamixelBus(
+            emu.port, BAUD, clock=LockstepClock(emu), latency_timer_ms=IN_PROCESS_LATENCY_TIMER_MS
+        )
         yield dev, emu
         dev.close()
 
@@ -56,11 +66,9 @@ def test_contract_open_enable_read_write_stop(device):
     assert np.all(np.abs(s0.position_rad) < 0.05)  # zero at the start pose
     assert np.all(s0.input_voltage_v == pytest.approx(12.0, abs=0.1))
     for _ in range(40):  # wind both cables: +3 V
-        dev.write(Command("pwm", np.array([3.0, 3.0])))
+        dev.write(PwmCommand(np.array([3.0, 3.0])))
         if emu is not None:
-            end = emu.time_s + 0.005
-            while emu.time_s < end:
-                time.sleep(0.001)
+            dev.clock.sleep(0.005)
         s = dev.read()
     # both motors turn winding positive (the mirrored one through the reverse bit)
     assert np.all(s.position_rad > s0.position_rad + 0.01)
@@ -95,7 +103,7 @@ def test_bus_configures_the_servos(tmp_path):
         st = bus.read()
         assert st.hardware_error.tolist() == [0, 0] and not st.watchdog_tripped.any()
         assert FEEDBACK_LENGTH == 20
-        bus.write(Command("profile", np.array([1.0, 1.0]), accel_time_s=0.3, total_time_s=1.0))
+        bus.write(ProfileCommand(np.array([1.0, 1.0]), accel_time_s=0.3, total_time_s=1.0))
         bus.read()  # a round trip: the emulator has handled the (unanswered) sync write
         assert s1["profile_velocity"] == 1000 and s1["profile_acceleration"] == 300
         assert s1["goal_position"] - bus.zero_ticks[0] == round(1.0 / (2 * math.pi / 4096))
@@ -110,7 +118,7 @@ def test_goals_are_clamped_to_the_position_limits():
         bus.open(DeviceSetup(mode="position-stream", position_limits_rad=(-1.0, 2.0)))
         bus.assume_zero_here()
         bus.enable()
-        bus.write(Command("position", np.array([50.0, -50.0])))
+        bus.write(PositionCommand(np.array([50.0, -50.0])))
         bus.read()
         z = bus.zero_ticks
         assert emu.servo(1)["goal_position"] - z[0] == round(2.0 * 4096 / (2 * math.pi))

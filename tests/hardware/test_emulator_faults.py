@@ -9,14 +9,13 @@ import termios
 import pytest
 import serial
 from dynamixel_sdk import COMM_PORT_BUSY, COMM_RX_TIMEOUT, COMM_SUCCESS
+from hw_helpers import Sdk, open_sdk
 
 from cadel import units
 from cadel.errors import ConfigError
 from cadel.hardware import xl430
+from cadel.hardware.emulated_servo import EmulatedServo, MotorReading
 from cadel.hardware.emulator import Emulator
-from cadel.hardware.servo import EmulatedServo, MotorReading
-
-from hw_helpers import Sdk, open_sdk
 
 ACCESS = 7
 MODE, RDT, TORQUE, HW_ERROR, WATCHDOG = 11, 9, 64, 70, 98
@@ -58,21 +57,22 @@ def _same_angle(a: int, b: int, tol: int = 2) -> bool:
 
 # ----------------------------------------------------------------- stick_torque
 @pytest.mark.parametrize("reads_back", ["on", "off"])
-def test_stick_torque_acknowledges_torque_off_but_keeps_driving(sdk: Sdk, emu: Emulator,
-                                                                 reads_back: str):
+def test_stick_torque_acknowledges_torque_off_but_keeps_driving(
+    sdk: Sdk, emu: Emulator, reads_back: str
+):
     v0 = _run_pwm(sdk, 300)
     emu.stick_torque(1, reads_back=reads_back)
     assert sdk.w1(1, TORQUE, 0) == (COMM_SUCCESS, 0)  # acknowledged without error
     assert sdk.r(1, TORQUE, 1) == (1 if reads_back == "on" else 0)
     sdk.wait_sim(0.2)
-    assert _vel(sdk) == pytest.approx(v0, rel=0.1)     # still driving at the last Goal PWM
+    assert _vel(sdk) == pytest.approx(v0, rel=0.1)  # still driving at the last Goal PWM
     assert sdk.r(1, PRESENT_PWM, 2, signed=True) == 300  # the output really applied
     if reads_back == "on":
         assert sdk.w1(1, MODE, 3) == (COMM_SUCCESS, ACCESS)  # EEPROM stays locked
     assert sdk.w2(1, GOAL_PWM, -200) == (COMM_SUCCESS, 0)  # Goal PWM is still obeyed
     sdk.wait_sim(0.3)
     assert _vel(sdk) < -30 and sdk.r(1, PRESENT_PWM, 2, signed=True) == -200
-    assert sdk.w2(1, GOAL_PWM, 0) == (COMM_SUCCESS, 0)   # the host's back-up stop
+    assert sdk.w2(1, GOAL_PWM, 0) == (COMM_SUCCESS, 0)  # the host's back-up stop
     _wait_stopped(sdk)
     assert sdk.r(1, PRESENT_PWM, 2, signed=True) == 0
     assert sdk.r(2, TORQUE, 1) == 0 and abs(_vel(sdk, 2)) <= 2  # the other servo is fine
@@ -83,7 +83,7 @@ def test_stick_torque_repaired(sdk: Sdk, emu: Emulator):
     emu.stick_torque(1)  # reads_back="on"
     sdk.w1(1, TORQUE, 0)
     emu.stick_torque(1, stuck=False)
-    assert sdk.r(1, TORQUE, 1) == 1   # the ignored write is not replayed
+    assert sdk.r(1, TORQUE, 1) == 1  # the ignored write is not replayed
     assert sdk.w1(1, TORQUE, 0) == (COMM_SUCCESS, 0)
     assert sdk.r(1, TORQUE, 1) == 0
     _wait_stopped(sdk)
@@ -115,8 +115,7 @@ def test_stick_torque_defeats_the_error_shutdown(sdk: Sdk, emu: Emulator):
 
 
 @pytest.mark.parametrize("reads_back, trips", [("on", True), ("off", False)])
-def test_stick_torque_and_the_bus_watchdog(sdk: Sdk, emu: Emulator, reads_back: str,
-                                           trips: bool):
+def test_stick_torque_and_the_bus_watchdog(sdk: Sdk, emu: Emulator, reads_back: str, trips: bool):
     v0 = _run_pwm(sdk, 300)
     assert sdk.w1(1, WATCHDOG, 5) == (COMM_SUCCESS, 0)  # 100 ms
     emu.stick_torque(1, reads_back=reads_back)
@@ -154,8 +153,8 @@ def test_lose_torque_reads_back_on(sdk: Sdk, emu: Emulator):
     emu.lose_torque(1, reads_back="on")
     sdk.wait_sim(0.01)
     assert sdk.r(1, TORQUE, 1) == 1
-    assert sdk.r(1, GOAL_PWM, 2, signed=True) == 300          # commanded...
-    assert sdk.r(1, PRESENT_PWM, 2, signed=True) == 0         # ...but nothing comes out
+    assert sdk.r(1, GOAL_PWM, 2, signed=True) == 300  # commanded...
+    assert sdk.r(1, PRESENT_PWM, 2, signed=True) == 0  # ...but nothing comes out
     _wait_stopped(sdk)
     assert sdk.r(1, HW_ERROR, 1) == 0
     emu.lose_torque(1, reads_back="on", lost=False)  # the driver recovers: motion resumes

@@ -7,15 +7,20 @@ import time
 
 import numpy as np
 import pytest
-from dynamixel_sdk import (COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupBulkRead,
-                           GroupSyncRead, GroupSyncWrite)
+from dynamixel_sdk import (
+    COMM_RX_CORRUPT,
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupBulkRead,
+    GroupSyncRead,
+    GroupSyncWrite,
+)
+from hw_helpers import Sdk, open_sdk
 
 from cadel import units
 from cadel.hardware import xl430
 from cadel.hardware.emulator import Emulator
 from cadel.model.plant import NonlinearPlant
-
-from hw_helpers import Sdk, open_sdk
 
 ACCESS, RANGE, LENGTH, LIMIT = 7, 4, 5, 6
 TORQUE, MODE, GOAL_POS, PV, PA, DRIVE = 64, 11, 116, 112, 108, 10
@@ -45,12 +50,12 @@ def test_eeprom_is_locked_while_torque_is_on(sdk: Sdk):
 
 
 def test_range_access_and_length_errors(sdk: Sdk):
-    assert sdk.w1(1, MODE, 2)[1] == RANGE          # not a supported mode
-    assert sdk.w4(1, 44, 2000)[1] == RANGE         # Velocity Limit 0..1023
-    assert sdk.w1(1, 9, 255)[1] == RANGE           # Return Delay Time 0..254
-    assert sdk.w2(1, 0, 5)[1] == ACCESS            # Model Number is read-only
-    assert sdk.w2(1, GOAL_POS, 5)[1] == LENGTH     # 2 bytes into a 4-byte item
-    assert sdk.w2(1, 100, 900)[1] == LIMIT         # Goal PWM above PWM Limit
+    assert sdk.w1(1, MODE, 2)[1] == RANGE  # not a supported mode
+    assert sdk.w4(1, 44, 2000)[1] == RANGE  # Velocity Limit 0..1023
+    assert sdk.w1(1, 9, 255)[1] == RANGE  # Return Delay Time 0..254
+    assert sdk.w2(1, 0, 5)[1] == ACCESS  # Model Number is read-only
+    assert sdk.w2(1, GOAL_POS, 5)[1] == LENGTH  # 2 bytes into a 4-byte item
+    assert sdk.w2(1, 100, 900)[1] == LIMIT  # Goal PWM above PWM Limit
     assert sdk.r(1, 44, 4) == 265
 
 
@@ -60,9 +65,9 @@ def test_reboot_clears_a_hardware_error(sdk: Sdk, emu: Emulator):
     sdk.wait_sim(0.01)
     value, res, err = sdk.ph.read1ByteTxRx(sdk.port, 1, 70)
     assert (value, res, err) == (0x20, COMM_SUCCESS, 0x80)  # alert bit in the status
-    assert sdk.r(1, TORQUE, 1) == 0                          # shutdown turned torque off
+    assert sdk.r(1, TORQUE, 1) == 0  # shutdown turned torque off
     assert sdk.w1(1, TORQUE, 1) == (COMM_SUCCESS, 0x80)
-    assert sdk.r(1, TORQUE, 1) == 0                          # only a reboot brings it back
+    assert sdk.r(1, TORQUE, 1) == 0  # only a reboot brings it back
     assert sdk.ph.reboot(sdk.port, 1) == (COMM_SUCCESS, 0x80)
     sdk.wait_sim(emu.options.reboot_time_s + 0.02)
     assert sdk.ph.read1ByteTxRx(sdk.port, 1, 70) == (0, COMM_SUCCESS, 0)
@@ -160,7 +165,9 @@ def test_pwm_mode_speed_matches_the_model(mount_signs, reverse):
             s.w1(i, DRIVE, reverse), s.w1(i, MODE, 16), s.w1(i, TORQUE, 1)
             assert s.w2(i, 100, -442 if i == 2 else 442) == (COMM_SUCCESS, 0)
         s.wait_sim(0.3)
-        expected = _steady_speed(emu, 442 / 885 * emu.supply_voltage_v) / units.RAD_S_PER_VELOCITY_UNIT
+        expected = (
+            _steady_speed(emu, 442 / 885 * emu.supply_voltage_v) / units.RAD_S_PER_VELOCITY_UNIT
+        )
         for i, sign in ((1, 1), (2, -1)):
             assert s.r(i, 124, 2, signed=True) == sign * 442
             vel = s.r(i, 128, 4, signed=True)

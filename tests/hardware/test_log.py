@@ -10,13 +10,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from dynamixel_sdk import PacketHandler, PortHandler
+from session_helpers import SHORT, calibrate_cli, start_cli_run, wait_phase, wait_rows
 
 from cadel.cli.main import cli
 from cadel.errors import ConfigError
 from cadel.hardware.emulator import spawn_emulator_process
 from cadel.hardware.log import LogWriter, log_columns, read_log
-
-from session_helpers import SHORT, calibrate_cli, start_cli_run, wait_rows
 
 
 def _writer(path, **kw):
@@ -97,12 +96,15 @@ def _start_emulator():
 
 
 def _start_run(port, log, *extra):
-    return start_cli_run(port, log, calibrate_cli(port, log.with_suffix(".calibration.json")), *extra)
+    return start_cli_run(
+        port, log, calibrate_cli(port, log.with_suffix(".calibration.json")), *extra
+    )
 
 
 _wait_rows = wait_rows
 
 
+@pytest.mark.realtime
 def test_sigkill_leaves_a_readable_log_and_the_watchdog_stops_the_servos(tmp_path):
     emu, port = _start_emulator()
     log = tmp_path / "killed.jsonl"
@@ -133,12 +135,13 @@ def test_sigkill_leaves_a_readable_log_and_the_watchdog_stops_the_servos(tmp_pat
         emu.wait(timeout=10)
 
 
+@pytest.mark.realtime
 def test_ctrl_c_stops_in_a_controlled_way(tmp_path):
     emu, port = _start_emulator()
     log = tmp_path / "interrupted.jsonl"
     run = _start_run(port, log)
     try:
-        _wait_rows(log, 200, run)  # past the 0.5 s settle phase, into the cycle
+        wait_phase(log, "cycle", 20, run)  # into the cycle, whatever the load
         run.send_signal(signal.SIGINT)
         out, err = run.communicate(timeout=30)
         assert run.returncode == 130, (out, err)
@@ -159,9 +162,8 @@ def test_ctrl_c_stops_in_a_controlled_way(tmp_path):
 
 def test_cadel_report_writes_html_with_the_simulation(tmp_path):
     from cadel.config import load_scenario
-    from cadel.hardware.session import run_session
     from cadel.hardware.device import SimulatedDevice
-    from cadel.hardware.session import prepare_session
+    from cadel.session import prepare_session, run_session
 
     sc = load_scenario(
         overrides=[SHORT, "session.rate_hz=200", 'session.safety.disabled_monitors=["overrun"]']

@@ -20,7 +20,6 @@ from cadel.hardware.log import LogWriter, check_log_path, json_safe, log_columns
 from cadel.report.session import read_warnings, resolve_scenario, scenario_differences
 
 
-
 def _writer(path, **header):
     return LogWriter(path, {"columns": ["period", "phase", "x"], "scenario": {}, **header})
 
@@ -97,15 +96,13 @@ def test_check_log_path_accepts_a_new_file_and_creates_only_its_folder(tmp_path)
 def test_check_log_path_refuses_an_existing_file(tmp_path):
     p = tmp_path / "x.jsonl"
     p.write_text("keep me")
-    with pytest.raises(
-        ConfigError, match=f"^log file {p} cannot be written: it exists already"
-    ):
+    with pytest.raises(ConfigError, match=f"^log file {p} cannot be written: it exists already"):
         check_log_path(p)
     assert p.read_text() == "keep me"
 
 
 def test_check_log_path_refuses_a_folder(tmp_path):
-    with pytest.raises(ConfigError, match="cannot be written: it is a folder$"):
+    with pytest.raises(ConfigError, match=r"cannot be written: it is a folder$"):
         check_log_path(tmp_path)
 
 
@@ -115,7 +112,7 @@ def test_check_log_path_refuses_a_folder_that_cannot_be_created(tmp_path):
     assert str(exc.value).startswith("log file /proc/nope/x.jsonl cannot be written: ")
     assert "/proc/nope" in str(exc.value) and "\n" not in str(exc.value)
     (tmp_path / "file").write_text("")
-    with pytest.raises(ConfigError, match="its folder .*file is a file"):
+    with pytest.raises(ConfigError, match=r"its folder .*file is a file"):
         check_log_path(tmp_path / "file" / "x.jsonl")
 
 
@@ -129,7 +126,7 @@ def test_check_log_path_refuses_a_folder_that_is_not_writable(tmp_path, monkeypa
 
 
 def test_the_writer_gives_one_sentence_for_an_unwritable_path():
-    with pytest.raises(ConfigError, match="^log file /proc/nope/x.jsonl cannot be written: "):
+    with pytest.raises(ConfigError, match=r"^log file /proc/nope/x.jsonl cannot be written: "):
         LogWriter("/proc/nope/x.jsonl", {"columns": ["period"]})
 
 
@@ -143,13 +140,13 @@ def _log_with_bad_rows(p):
     lines = p.read_text().splitlines()
     extra = [
         "",  # a blank line: line numbers are the file's
-        "[4,\"cycle\"]",  # short: line 7
-        "[5,\"cycle\",0.5]",  # good
-        "[6,\"cycle\",\"0.6\"]",  # a string in a number column
+        '[4,"cycle"]',  # short: line 7
+        '[5,"cycle",0.5]',  # good
+        '[6,"cycle","0.6"]',  # a string in a number column
         "[7,8,0.7]",  # a number as phase
         "42",  # neither a row nor an event
-        "[9,\"cycle\",0.9]",  # good
-        "[10,\"cyc",  # torn last line
+        '[9,"cycle",0.9]',  # good
+        '[10,"cyc',  # torn last line
     ]
     p.write_text("\n".join(lines + extra))
     return p
@@ -326,16 +323,30 @@ def session_log(tmp_path_factory):
             alpha_ref = 0.3 * np.sin(t)
             v = dict.fromkeys(cols, 0.0)
             v.update(
-                period=k, t_ref_s=t, host_time_s=t, loop_period_s=0.01, phase="cycle", cycle=1,
-                ok=1, alpha_ref_rad=alpha_ref, alpha_rad=alpha_ref - 0.01 * np.sin(3 * t),
-                theta_ref_rad=2 * alpha_ref, dtheta_ref_rad_s=0.6 * np.cos(t),
+                period=k,
+                t_ref_s=t,
+                host_time_s=t,
+                loop_period_s=0.01,
+                phase="cycle",
+                cycle=1,
+                ok=1,
+                alpha_ref_rad=alpha_ref,
+                alpha_rad=alpha_ref - 0.01 * np.sin(3 * t),
+                theta_ref_rad=2 * alpha_ref,
+                dtheta_ref_rad_s=0.6 * np.cos(t),
             )
             for m in (1, 2):
-                v.update({
-                    f"theta_rad_{m}": 2 * alpha_ref - 0.01, f"omega_rad_s_{m}": 0.6 * np.cos(t),
-                    f"voltage_v_{m}": 12.0, f"pwm_duty_{m}": 0.1, f"command_{m}": 1.2,
-                    f"tick_ms_{m}": 10 * k, f"temperature_c_{m}": 30.0,
-                })
+                v.update(
+                    {
+                        f"theta_rad_{m}": 2 * alpha_ref - 0.01,
+                        f"omega_rad_s_{m}": 0.6 * np.cos(t),
+                        f"voltage_v_{m}": 12.0,
+                        f"pwm_duty_{m}": 0.1,
+                        f"command_{m}": 1.2,
+                        f"tick_ms_{m}": 10 * k,
+                        f"temperature_c_{m}": 30.0,
+                    }
+                )
             w.row([v[c] for c in cols])
         w.event("end", reason="completed", summary={"loop_period_median_s": 0.01})
     return path
@@ -374,8 +385,14 @@ def test_report_warns_when_the_given_scenario_differs(session_log, tmp_path):
     r = CliRunner().invoke(
         cli,
         [
-            "report", str(p), str(given), "--set", "patient.forearm_mass_kg=1.5",
-            "--no-simulation", "--out", str(out),
+            "report",
+            str(p),
+            str(given),
+            "--set",
+            "patient.forearm_mass_kg=1.5",
+            "--no-simulation",
+            "--out",
+            str(out),
         ],
     )
     assert r.exit_code == 0, r.output
@@ -398,8 +415,13 @@ def test_report_uses_the_given_scenario_when_the_logged_one_is_unreadable(sessio
     r = CliRunner().invoke(
         cli,
         [
-            "report", str(p), "--set", "patient.forearm_mass_kg=1.5",
-            "--no-simulation", "--out", str(out),
+            "report",
+            str(p),
+            "--set",
+            "patient.forearm_mass_kg=1.5",
+            "--no-simulation",
+            "--out",
+            str(out),
         ],
     )
     assert r.exit_code == 0, r.output

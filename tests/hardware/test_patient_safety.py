@@ -6,6 +6,12 @@ behaviour a patient needs: a refusal before any torque, or a stop within two con
 periods, with the reason logged.  The emulated servos run the official dynamixel-sdk
 over a pty; the "true" arm is the emulator's plant, independent of what the host
 believes.
+
+Sessions run on a lock-step emulator (:func:`session_helpers.lockstep_rig`): the host's
+periods advance the emulated time, faults wait for their condition inside the emulator's
+control period (:meth:`Emulator.each_period`), so each test is the same on an idle and
+on a busy machine.  The tests that drive the ``cadel`` command on a port (its messages,
+exit status, signals) run in real time and are marked ``realtime``.
 """
 
 from __future__ import annotations
@@ -20,6 +26,19 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from dynamixel_sdk import PacketHandler, PortHandler
+from hw_helpers import BAUD
+from session_helpers import (
+    REALTIME_LATENCY_TIMER_MS,
+    SHORT,
+    Rig,
+    calibrate_cli,
+    calibrate_emulator,
+    lockstep_rig,
+    run_on_emulator,
+    short_scenario,
+    start_cli_run,
+    wait_phase,
+)
 
 from cadel.cli.main import cli, main
 from cadel.config import load_scenario
@@ -29,55 +48,46 @@ from cadel.hardware.calibration import Calibration, CalibrationError
 from cadel.hardware.emulator import Emulator, spawn_emulator_process
 from cadel.hardware.log import read_log
 from cadel.hardware.loopstats import PeriodStats
-from cadel.hardware.session import prepare_session, run_session
-
-from hw_helpers import BAUD
-from session_helpers import (
-    SHORT,
-    calibrate_cli,
-    calibrate_emulator,
-    run_on_emulator,
-    short_scenario,
-    start_cli_run,
-    wait_rows,
-)
+from cadel.session import prepare_session, run_session
 
 
-def _move_arm(emu: Emulator, plan, delta_deg: float) -> None:  # noqa: ANN001
-    """The therapist moves the (torque-off) forearm by ``delta_deg``."""
+def _move_arm(emu: Emulator | Rig, plan, delta_deg: float) -> None:
+    """The therapist moves the (torque-off) forearm by ``delta_deg`` (then 10 ms pass)."""
+    rig = emu if isinstance(emu, Rig) else None
+    emu = rig.emu if rig is not None else emu
     g = plan.model.geometry
     with emu._lock:
         a = emu.physics.elbow_angle_rad
         emu.physics.x[0, 0] += float(g.motor_angle(a + math.radians(delta_deg)) - g.motor_angle(a))
         emu.physics.x[0, 1] = 0.0
+    if rig is not None:
+        rig.clock.sleep(0.01)
+        return
     emu_t = emu.time_s
     while emu.time_s < emu_t + 0.01:
         time.sleep(0.001)
 
 
 class _Sampler:
-    """Samples the emulated arm's true elbow angle and the servos' Torque Enable every 2 ms."""
+    """Samples the emulated arm's true elbow angle and the servos' Torque Enable at every
+    1 ms control period of the emulator (none is missed, whatever the load)."""
 
     def __init__(self, emu: Emulator) -> None:
-        import threading
-
         self.emu, self.alpha, self.torque = emu, [], []
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
+        self._on = False
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.alpha.append(self.emu.elbow_angle_rad)
-            self.torque.append(self.emu.servo(1).torque_on or self.emu.servo(2).torque_on)
-            time.sleep(0.002)
+    def _sample(self, e: Emulator) -> None:
+        if self._on:
+            self.alpha.append(e.physics.elbow_angle_rad)
+            self.torque.append(e.servo(1).torque_on or e.servo(2).torque_on)
 
     def __enter__(self) -> _Sampler:
-        self._t.start()
+        self._on = True
+        self.emu.each_period(self._sample)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._t.join()
+        self._on = False
 
 
 def _first_row_after(lg, tick_ms: int) -> int:
@@ -109,8 +119,16 @@ MOTIONS = {
 }
 
 
-SWEEP = [(-25.0, "flex-20"), (-22.8, "flex-20"), (-18.0, "extend-40"), (-15.0, "flex-20"),
-         (15.0, "extend-40"), (20.0, "flex-20"), (22.8, "extend-40"), (25.0, "extend-40")]
+SWEEP = [
+    (-25.0, "flex-20"),
+    (-22.8, "flex-20"),
+    (-18.0, "extend-40"),
+    (-15.0, "flex-20"),
+    (15.0, "extend-40"),
+    (20.0, "flex-20"),
+    (22.8, "extend-40"),
+    (25.0, "extend-40"),
+]
 
 
 @pytest.mark.parametrize(("offset_deg", "motion"), SWEEP)
@@ -123,29 +141,38 @@ def test_start_offset_sweep_never_leaves_the_range_of_motion(offset_deg, motion,
     * moved while a servo was power-cycled: the turn count is lost, the session is refused;
     * never calibrated: refused (test above).
     """
-    sc = short_scenario("pwm", "pid-thesis", MOTIONS[motion],
-                        "patient.range_of_motion_deg=[-45.0, 45.0]", "session.max_homing_deg=20",
-                        "session.homing_speed_deg_s=30")
+    sc = short_scenario(
+        "pwm",
+        "pid-thesis",
+        MOTIONS[motion],
+        "patient.range_of_motion_deg=[-45.0, 45.0]",
+        "session.max_homing_deg=20",
+        "session.homing_speed_deg_s=30",
+    )
     plan = prepare_session(sc)
     lo, hi = plan.limits.range_rad
     cal_file = tmp_path / "cal.json"
-    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
-        calibrate_emulator(emu, plan, 0.0, path=cal_file)
-        _move_arm(emu, plan, offset_deg)
+    with lockstep_rig(plan) as rig:
+        emu = rig.emu
+        calibrate_emulator(rig, plan, 0.0, path=cal_file)
+        _move_arm(rig, plan, offset_deg)
         with _Sampler(emu) as truth:
             res = run_session(
-                plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "s.jsonl",
+                plan,
+                device=rig.bus(),
+                log_path=tmp_path / "s.jsonl",
                 calibration=Calibration.load(cal_file),
             )
         true_alpha = truth.alpha
-        assert len(true_alpha) >= 5  # sampled every 2 ms of wall time, start to end
+        assert len(true_alpha) >= 5  # sampled every 1 ms of emulated time, start to end
         lg = read_log(tmp_path / "s.jsonl")
         c = lg.columns
         ok = c["ok"] == 1
         # the host's belief is the truth (within the cable model's 0.5 deg)
         first = np.nonzero(ok)[0][0]
         assert math.degrees(c["alpha_rad"][first]) == pytest.approx(
-            math.degrees(plan.model.geometry.zero_elbow_angle_rad) + offset_deg, abs=2.5)
+            math.degrees(plan.model.geometry.zero_elbow_angle_rad) + offset_deg, abs=2.5
+        )
         if abs(offset_deg) > 20.0:
             assert res.violation is not None and res.violation.monitor == "range-of-motion"
             assert "start pose check failed" in res.reason
@@ -154,22 +181,35 @@ def test_start_offset_sweep_never_leaves_the_range_of_motion(offset_deg, motion,
         else:
             assert res.completed, res.reason
             assert "home" in set(c["phase"])
-        assert all(lo - 1e-3 <= a <= hi + 1e-3 for a in true_alpha), (min(true_alpha), max(true_alpha))
+        assert all(lo - 1e-3 <= a <= hi + 1e-3 for a in true_alpha), (
+            min(true_alpha),
+            max(true_alpha),
+        )
         assert lo <= emu.elbow_angle_rad <= hi
         # a power cycle of one servo since the calibration: refused, torque stays off
         emu.power_cycle(2)
-        _move_arm(emu, plan, 3.0)
+        _move_arm(rig, plan, 3.0)
         with pytest.raises(CalibrationError, match="servo 2 lost power"):
-            run_session(plan, device=DynamixelBus(emu.port, BAUD),
-                        log_path=tmp_path / "s2.jsonl", calibration=Calibration.load(cal_file))
+            run_session(
+                plan,
+                device=rig.bus(),
+                log_path=tmp_path / "s2.jsonl",
+                calibration=Calibration.load(cal_file),
+            )
         assert not emu.servo(1).torque_on and not emu.servo(2).torque_on
 
 
-def _file_calibrated_plan(cal_file: Path):  # noqa: ANN202
+def _file_calibrated_plan(cal_file: Path):
     """A short flexion whose sessions use (and update) the calibration file ``cal_file``."""
-    return prepare_session(short_scenario(
-        "pwm", "pid-thesis", f'session.calibration_file="{cal_file}"', MOTIONS["flex-20"],
-        "session.homing_speed_deg_s=30"))
+    return prepare_session(
+        short_scenario(
+            "pwm",
+            "pid-thesis",
+            f'session.calibration_file="{cal_file}"',
+            MOTIONS["flex-20"],
+            "session.homing_speed_deg_s=30",
+        )
+    )
 
 
 def test_the_calibration_file_tracks_the_turn_count_across_sessions(tmp_path):
@@ -177,21 +217,32 @@ def test_the_calibration_file_tracks_the_turn_count_across_sessions(tmp_path):
     Position within one turn; the file follows, so the second session knows the pose."""
     cal_file = tmp_path / "cal.json"
     plan = _file_calibrated_plan(cal_file)
-    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
-        calibrate_emulator(emu, plan, 0.0, path=cal_file)
+    with lockstep_rig(plan) as rig:
+        emu = rig.emu
+        calibrate_emulator(rig, plan, 0.0, path=cal_file)
         import threading
 
         from cadel import units
 
         shifts = []
         for k in range(3):
-            _move_arm(emu, plan, (-20.0, 12.0, 5.0)[k])  # several output turns
+            _move_arm(rig, plan, (-20.0, 12.0, 5.0)[k])  # several output turns
             truth = math.degrees(emu.elbow_angle_rad)
             stop = threading.Event()
-            if k == 1:  # stopped mid-motion: its torque-off re-bases the shaft elsewhere
-                threading.Timer(2.2, stop.set).start()
-            bus = DynamixelBus(emu.port, BAUD)
-            res = run_session(plan, device=bus, log_path=tmp_path / f"s{k}.jsonl", stop_request=stop)
+
+            def stop_mid_motion(p, k=k, stop=stop) -> None:
+                # stopped mid-motion: its torque-off re-bases the shaft elsewhere
+                if k == 1 and p.phase == "cycle" and p.t_s >= 1.0:
+                    stop.set()
+
+            bus = rig.bus()
+            res = run_session(
+                plan,
+                device=bus,
+                log_path=tmp_path / f"s{k}.jsonl",
+                stop_request=stop,
+                progress=stop_mid_motion,
+            )
             shifts += [sh for _, sh in bus.rebasings]
             lg = read_log(tmp_path / f"s{k}.jsonl")
             # the arm sags slowly with the torque off before the first row: 2 deg, not a turn (24 deg)
@@ -200,7 +251,7 @@ def test_the_calibration_file_tracks_the_turn_count_across_sessions(tmp_path):
             # after the session the file maps each servo's Present Position to the true angle
             cal = Calibration.load(cal_file)
             assert not cal.rebasing
-            for i, z in zip((1, 2), cal.zero_ticks):
+            for i, z in zip((1, 2), cal.zero_ticks, strict=True):
                 theta = (emu.servo(i)["present_position"] - z) * units.RAD_PER_TICK
                 alpha = math.degrees(float(plan.model.geometry.elbow_angle(theta)))
                 assert alpha == pytest.approx(math.degrees(emu.elbow_angle_rad), abs=1.0), (k, i)
@@ -213,8 +264,18 @@ def test_cadel_calibrate_writes_a_file_and_refuses_a_pose_that_does_not_repeat(t
     sc = short_scenario()
     plan = prepare_session(sc)
     with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, coupled=True) as emu:
-        args = ["calibrate", "--port", emu.port, "--baud", str(BAUD), "--elbow-deg", "0",
-                "--out", str(cal_file), "--yes"]
+        args = [
+            "calibrate",
+            "--port",
+            emu.port,
+            "--baud",
+            str(BAUD),
+            "--elbow-deg",
+            "0",
+            "--out",
+            str(cal_file),
+            "--yes",
+        ]
         r = CliRunner().invoke(cli, args)
         assert r.exit_code == 0, r.output
         d = json.loads(cal_file.read_text())
@@ -231,11 +292,11 @@ def test_reversed_motor_leads_are_refused_while_the_start_pose_is_held(tmp_path)
     drift or an implausible holding effort and stops before any motion."""
     sc = short_scenario("pwm", "pid-thesis", "session.settle_s=0.5")
     plan = prepare_session(sc)
-    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
-        cal = calibrate_emulator(emu, plan)
+    with lockstep_rig(plan) as rig:
+        emu = rig.emu
+        cal = calibrate_emulator(rig, plan)
         emu.reverse_leads(2)
-        res = run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "r.jsonl",
-                          calibration=cal)
+        res = run_session(plan, device=rig.bus(), log_path=tmp_path / "r.jsonl", calibration=cal)
         assert res.violation is not None and res.violation.monitor == "start-pose", res.reason
         lg = read_log(tmp_path / "r.jsonl")
         assert "cycle" not in set(lg.columns["phase"]) and "home" not in set(lg.columns["phase"])
@@ -255,10 +316,9 @@ def test_an_arm_far_heavier_than_the_scenario_is_refused_before_any_motion(tmp_p
     sc = short_scenario()
     plan = prepare_session(sc)
     heavy = plan.model.with_load(mass_kg=4.0 * plan.model.load.mass_kg)
-    with Emulator(ids=[1, 2], model=heavy, baud=BAUD, wire_timing=True, coupled=True) as emu:
-        cal = calibrate_emulator(emu, plan)
-        res = run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "h.jsonl",
-                          calibration=cal)
+    with lockstep_rig(plan, model=heavy) as rig:
+        cal = calibrate_emulator(rig, plan)
+        res = run_session(plan, device=rig.bus(), log_path=tmp_path / "h.jsonl", calibration=cal)
     assert res.violation is not None and res.violation.monitor == "start-pose", res.reason
     assert "implausible holding effort" in res.reason or "not held" in res.reason
     phases = set(read_log(tmp_path / "h.jsonl").columns["phase"])
@@ -266,19 +326,37 @@ def test_an_arm_far_heavier_than_the_scenario_is_refused_before_any_motion(tmp_p
 
 
 # ------------------------------------------------------------------ 2. torque off verified
-def _cli_run(emu: Emulator, plan, tmp_path: Path, *extra: str):  # noqa: ANN001
+def _cli_run(emu: Emulator, plan, tmp_path: Path, *extra: str):
     cal_file = tmp_path / "cal.json"
     calibrate_emulator(emu, plan, path=cal_file)
-    args = ["run", "--port", emu.port, "--baud", str(BAUD), "--log", str(tmp_path / "c.jsonl"),
-            "--set", SHORT, "--set", "session.rate_hz=100",
-            "--set", 'session.safety.disabled_monitors=["overrun"]',
-            "--set", f'session.calibration_file="{cal_file}"', "--set", "session.stop_duration_s=0.05",
-            "--set", "session.watchdog_s=1.0",  # see short_scenario: a loaded machine
-            *[a for e in extra for a in ("--set", e)]]
+    args = [
+        "run",
+        "--port",
+        emu.port,
+        "--baud",
+        str(BAUD),
+        "--log",
+        str(tmp_path / "c.jsonl"),
+        "--set",
+        SHORT,
+        "--set",
+        "session.rate_hz=100",
+        "--set",
+        'session.safety.disabled_monitors=["overrun"]',
+        "--set",
+        f'session.calibration_file="{cal_file}"',
+        "--set",
+        "session.stop_duration_s=0.05",
+        "--set",
+        "session.watchdog_s=1.0",  # see short_scenario: a loaded machine
+        "--set",
+        f"session.latency_timer_ms={REALTIME_LATENCY_TIMER_MS}",
+        *[a for e in extra for a in ("--set", e)],
+    ]
     return args
 
 
-def _when_cycle_rows(tmp_path: Path, n: int, action) -> None:  # noqa: ANN001
+def _when_cycle_rows(tmp_path: Path, n: int, action) -> None:
     """Run ``action()`` in a thread once the CLI's log holds ``n`` rows of the cycle."""
     import threading
 
@@ -294,6 +372,7 @@ def _when_cycle_rows(tmp_path: Path, n: int, action) -> None:  # noqa: ANN001
     threading.Thread(target=wait, daemon=True).start()
 
 
+@pytest.mark.realtime
 def test_stuck_torque_is_named_by_the_cli_and_the_log(tmp_path, capfd):
     """Failure 2: a servo that acknowledges torque-off but stays powered kept its last Goal
     PWM and the CLI printed "motors: torque-off".  Here servo 2's output stage welds mid-
@@ -303,12 +382,15 @@ def test_stuck_torque_is_named_by_the_cli_and_the_log(tmp_path, capfd):
     plan = prepare_session(sc)
     with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
         args = _cli_run(emu, plan, tmp_path)
-        _when_cycle_rows(tmp_path, 100, lambda: emu.stick_torque(2, reads_back="on",
-                                                                   obeys_goal_pwm=False))
+        _when_cycle_rows(
+            tmp_path, 100, lambda: emu.stick_torque(2, reads_back="on", obeys_goal_pwm=False)
+        )
         code = main(args)
         out, err = capfd.readouterr()
         assert code == 3, (out, err)
-        assert "safety monitors disabled on purpose (session.safety.disabled_monitors): overrun" in err
+        assert (
+            "safety monitors disabled on purpose (session.safety.disabled_monitors): overrun" in err
+        )
         last = [ln for ln in err.strip().splitlines() if ln][-1]
         assert last.startswith("error: DANGER: servo 2 did not confirm the torque-off"), last
         assert "motors: torque-off NOT confirmed by servo 2" in out
@@ -321,7 +403,7 @@ def test_stuck_torque_is_named_by_the_cli_and_the_log(tmp_path, capfd):
         assert after.sum() >= 5
         # the log records servo 2 still driven after the stop, faster than the arm can
         # move by itself with the torque off
-        from cadel.hardware.session import max_passive_speed_rad_s
+        from cadel.session import max_passive_speed_rad_s
 
         w = np.abs(lg.columns["omega_rad_s_2"][after])
         assert np.median(w) > max_passive_speed_rad_s(plan.model), w
@@ -332,6 +414,7 @@ def test_stuck_torque_is_named_by_the_cli_and_the_log(tmp_path, capfd):
         assert emu.servo(2)["bus_watchdog"] not in (0,)
 
 
+@pytest.mark.realtime
 def test_a_servo_ignoring_torque_off_is_named_even_when_goal_pwm_stops_it(tmp_path, capfd):
     """The campaign's case: acknowledged, Torque Enable still 1, last Goal PWM kept.  The
     zero command stops the motion; the servo is still named and the exit status is 3."""
@@ -356,9 +439,11 @@ def test_a_servo_ignoring_torque_off_is_named_even_when_goal_pwm_stops_it(tmp_pa
 def test_a_pwm_mode_stop_leaves_goal_pwm_at_zero(tmp_path):
     """Also: Goal PWM was left at the last command (885 after a hardware error)."""
     out = run_on_emulator(
-        short_scenario("pwm", "pid-thesis", "session.pwm_limit=0.2",
-                       "session.safety.max_tracking_error_deg=2"),
-        tmp_path / "g.jsonl")
+        short_scenario(
+            "pwm", "pid-thesis", "session.pwm_limit=0.2", "session.safety.max_tracking_error_deg=2"
+        ),
+        tmp_path / "g.jsonl",
+    )
     assert out.result.violation is not None
     for i in (1, 2):
         assert out.emu.servo(i)["goal_pwm"] == 0
@@ -368,33 +453,33 @@ def test_a_pwm_mode_stop_leaves_goal_pwm_at_zero(tmp_path):
 #: Periods to stop: 2 wherever the servo reports the loss or the host knows the command;
 #: a dead stage that still reads Torque Enable 1 in a position mode is seen only once the
 #: other servo drives >= DEAD_PARTNER_DUTY (measured 3-13 periods under load): stated limit.
-TORQUE_LOSS_CASES = {("pwm", "off"): 2, ("pwm", "on"): 2, ("position-stream", "off"): 2,
-                     ("profile", "off"): 2, ("position-stream", "on"): 20}
+TORQUE_LOSS_CASES = {
+    ("pwm", "off"): 2,
+    ("pwm", "on"): 2,
+    ("position-stream", "off"): 2,
+    ("profile", "off"): 2,
+    ("position-stream", "on"): 20,
+}
 
 
 @pytest.mark.parametrize(("mode", "reads_back"), list(TORQUE_LOSS_CASES))
-def test_a_servo_losing_torque_mid_motion_stops_the_session_within_two_periods(mode, reads_back, tmp_path):
+def test_a_servo_losing_torque_mid_motion_stops_the_session_within_two_periods(
+    mode, reads_back, tmp_path
+):
     """Failure 3: servo 2 at duty 0 while commanded for 417-474 periods went unnoticed (the
     cables keep the shafts together).  Torque Enable is in the feedback block and Present
     PWM is compared with the command (pwm mode) or with the other servo's (position modes:
     there the fault is injected while the servos drive at >= 30 % of duty; at a lower load
     a dead stage is found once the other servo's share passes DEAD_PARTNER_DUTY)."""
-    import threading
-
     mark: dict[str, int] = {}
 
-    def inject(emu, plan):  # noqa: ANN001
-        def when_loaded() -> None:
-            end = time.monotonic() + 5
-            while time.monotonic() < end:
-                with emu._lock:
-                    if abs(emu.servo(1).pwm_out) >= 0.30 * 885 or mode == "pwm":
-                        mark["tick"] = int(emu.time_s * 1e3) % 32768
-                        emu.servo(2).lose_torque(reads_back, emu.time_s)
-                        return
-                time.sleep(0.0005)
+    def inject(emu, plan):
+        def when_loaded(e: Emulator) -> None:  # at the first 1 ms period that meets it
+            if "tick" not in mark and (abs(e.servo(1).pwm_out) >= 0.30 * 885 or mode == "pwm"):
+                mark["tick"] = int(e.time_s * 1e3) % 32768
+                e.servo(2).lose_torque(reads_back, e.time_s)
 
-        threading.Thread(target=when_loaded, daemon=True).start()
+        emu.each_period(when_loaded, 5.0)
 
     out = run_on_emulator(short_scenario(mode), tmp_path / "t.jsonl", inject=inject, at_s=0.6)
     res, lg = out.result, out.log
@@ -411,21 +496,26 @@ def test_a_torque_drop_the_host_did_not_make_keeps_the_calibration_right(tmp_pat
     with the Torque Enable change, so the file follows and the next session knows the pose."""
     cal_file = tmp_path / "cal.json"
     plan = _file_calibrated_plan(cal_file)
-    with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, wire_timing=True, coupled=True) as emu:
-        calibrate_emulator(emu, plan, 0.0, path=cal_file)
-        _move_arm(emu, plan, -20.0)  # a few turns away from the calibration pose
-        import threading
+    with lockstep_rig(plan) as rig:
+        emu = rig.emu
+        calibrate_emulator(rig, plan, 0.0, path=cal_file)
+        _move_arm(rig, plan, -20.0)  # a few turns away from the calibration pose
+        t_drop = emu.time_s + 1.2
+        dropped: list[float] = []
 
-        def drop() -> None:
-            time.sleep(1.2)
-            emu.lose_torque(2, reads_back="off")
+        def drop(e: Emulator) -> None:  # 1.2 s of emulated time after the start
+            if not dropped and e.time_s >= t_drop:
+                dropped.append(e.time_s)
+                e.servo(2).lose_torque("off", e.time_s)
 
-        threading.Thread(target=drop, daemon=True).start()
-        res = run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "a.jsonl")
-        assert res.violation is not None and res.violation.monitor == "torque", res.reason
+        emu.each_period(drop, 10.0)
+        res = run_session(plan, device=rig.bus(), log_path=tmp_path / "a.jsonl")
+        assert dropped and res.violation is not None and res.violation.monitor == "torque", (
+            res.reason
+        )
         emu.lose_torque(2, lost=False)
         truth = math.degrees(emu.elbow_angle_rad)
-        res = run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "b.jsonl")
+        res = run_session(plan, device=rig.bus(), log_path=tmp_path / "b.jsonl")
         lg = read_log(tmp_path / "b.jsonl")
         for col in ("theta_rad_1", "theta_rad_2"):  # each servo's own frame is right
             alpha = math.degrees(float(plan.model.geometry.elbow_angle(float(lg.columns[col][0]))))
@@ -440,8 +530,12 @@ def test_a_calibration_left_while_rebasing_or_without_a_time_zone_is_refused(tmp
         cal = calibrate_emulator(emu, plan, path=cal_file)
         cal.marked_rebasing().save(cal_file)
         with pytest.raises(CalibrationError, match="being re-based"):
-            run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=tmp_path / "x.jsonl",
-                        calibration=Calibration.load(cal_file))
+            run_session(
+                plan,
+                device=DynamixelBus(emu.port, BAUD),
+                log_path=tmp_path / "x.jsonl",
+                calibration=Calibration.load(cal_file),
+            )
         assert not emu.servo(1).torque_on
     d = json.loads(cal_file.read_text())
     d["created_utc"] = "2026-12-16T10:00:00"
@@ -463,8 +557,12 @@ def test_a_failure_while_the_torque_goes_on_still_stops_the_servos(tmp_path):
     with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, coupled=True) as emu:
         cal = calibrate_emulator(emu, plan)
         with pytest.raises(BusError, match="injected"):
-            run_session(plan, device=FailingBus(emu.port, BAUD), log_path=tmp_path / "e.jsonl",
-                        calibration=cal)
+            run_session(
+                plan,
+                device=FailingBus(emu.port, BAUD),
+                log_path=tmp_path / "e.jsonl",
+                calibration=cal,
+            )
         assert not emu.servo(1).torque_on and not emu.servo(2).torque_on
     lg = read_log(tmp_path / "e.jsonl")
     assert lg.end is not None and "internal error" in lg.end["reason"]
@@ -480,20 +578,21 @@ def test_a_welded_output_that_stalls_is_not_reported_as_torque_off(tmp_path):
         bus.open(plan.setup)
         bus.assume_zero_here()
         bus.enable()
-        from cadel.hardware.device import Command
+        from cadel.hardware.device import PwmCommand
 
         for _ in range(20):
-            bus.write(Command("pwm", np.array([1.0, 1.0])))
+            bus.write(PwmCommand(np.array([1.0, 1.0])))
             bus.read()
         emu.stick_torque(2, reads_back="off", obeys_goal_pwm=False)
         rep = bus.stop(hold=False, max_passive_speed_rad_s=100.0)  # speed alone cannot tell
         bus.close()
     assert not rep.ok and rep.failed_ids == (2,), rep
     assert "output stage still applies" in " ".join(rep.messages)
-    assert "torque-off NOT confirmed by servo 2" == rep.summary_line()
+    assert rep.summary_line() == "torque-off NOT confirmed by servo 2"
 
 
 # ------------------------------------------------------------------ 4. bus lost
+@pytest.mark.realtime
 def test_a_lost_bus_is_a_communication_stop_with_an_end_event(tmp_path, capfd):
     """Failure 4: serial.SerialException was not caught: a traceback, no end event."""
     sc = short_scenario()
@@ -531,6 +630,7 @@ def test_a_lost_bus_is_a_communication_stop_with_an_end_event(tmp_path, capfd):
 
 
 # ------------------------------------------------------------------ 5. SIGTERM / SIGHUP
+@pytest.mark.realtime
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
 def test_sigterm_and_sighup_stop_like_ctrl_c(sig, tmp_path):
     """Failure 5: no handler: no torque-off, no end event, the servos stopped only by
@@ -540,7 +640,7 @@ def test_sigterm_and_sighup_stop_like_ctrl_c(sig, tmp_path):
     try:
         log = tmp_path / "s.jsonl"
         run = start_cli_run(port, log, calibrate_cli(port, cal))
-        wait_rows(log, 120, run)
+        wait_phase(log, "cycle", 20, run)  # into the motion, whatever the load
         run.send_signal(getattr(signal, sig))
         out, err = run.communicate(timeout=60)
         assert run.returncode == 128 + int(getattr(signal, sig)), (out, err)
@@ -574,15 +674,20 @@ def test_inputs_are_checked_before_the_torque_goes_on(tmp_path):
     with Emulator(ids=[1, 2], model=plan.model, baud=BAUD, coupled=True) as emu:
         cal = calibrate_emulator(emu, plan)
         seen = emu.packets_received
-        for path, match in ((existing, "exists"), (Path("/proc/nope/x.jsonl"), "cannot be written")):
+        for path, match in (
+            (existing, "exists"),
+            (Path("/proc/nope/x.jsonl"), "cannot be written"),
+        ):
             with pytest.raises(ConfigError, match=match):
-                run_session(plan, device=DynamixelBus(emu.port, BAUD), log_path=path, calibration=cal)
+                run_session(
+                    plan, device=DynamixelBus(emu.port, BAUD), log_path=path, calibration=cal
+                )
         assert emu.packets_received == seen  # not one byte reached the servos
         assert existing.read_text() == "keep me\n"
     for rate in ("1e-300", "0.2"):
-        with pytest.raises(ConfigError, match="session.rate_hz"):
+        with pytest.raises(ConfigError, match=r"session.rate_hz"):
             load_scenario(overrides=[f"session.rate_hz={rate}"])
-    with pytest.raises(ConfigError, match="session.watchdog_s"):
+    with pytest.raises(ConfigError, match=r"session.watchdog_s"):
         load_scenario(overrides=["session.watchdog_s=true"])
 
 

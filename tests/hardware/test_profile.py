@@ -31,7 +31,9 @@ def test_velocity_based_duration_and_end(dpos, v, a, neg):
     p_end, v_end, _ = pr.segments[-1].at(pr.segments[-1].end_ms)
     assert p_end == pytest.approx(goal, abs=1e-6) and v_end == pytest.approx(0, abs=1e-9)
     tri = math.sqrt(a * dpos) <= v
-    assert pr.kind == (MovingStatusBit.PROFILE_TRIANGULAR if tri else MovingStatusBit.PROFILE_TRAPEZOIDAL)
+    assert pr.kind == (
+        MovingStatusBit.PROFILE_TRIANGULAR if tri else MovingStatusBit.PROFILE_TRAPEZOIDAL
+    )
 
 
 @given(st.integers(1, 20000), st.integers(2, 5000), st.integers(0, 5000))

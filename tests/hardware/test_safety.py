@@ -9,22 +9,19 @@ ended (read back through the SDK): torque off, or holding in Extended Position m
 from __future__ import annotations
 
 import math
-import threading
-import time
 
 import numpy as np
 import pytest
+from session_helpers import run_on_emulator, short_scenario
 
 from cadel.hardware import xl430
 from cadel.hardware.device import DeviceState
 from cadel.hardware.safety import MONITORS, SafetyLimits, SafetyMonitor
 from cadel.model import default_device_model
 
-from session_helpers import run_on_emulator, short_scenario
-
 
 def _push_arm(delta_elbow_deg: float):
-    def inject(emu, plan) -> None:  # noqa: ANN001
+    def inject(emu, plan) -> None:
         g = plan.model.geometry
         with emu._lock:  # the patient (or a collision) moves the forearm
             a = emu.physics.elbow_angle_rad
@@ -35,21 +32,19 @@ def _push_arm(delta_elbow_deg: float):
     return inject
 
 
-def _spin(emu, plan) -> None:  # noqa: ANN001
-    """A runaway: the motor shaft is kept at 40 rad/s (about 2x the speed limit) for 0.2 s,
-    so the monitor sees it whenever the next period comes."""
+def _spin(emu, plan) -> None:
+    """A runaway: the motor shaft is kept at 40 rad/s (about 2x the speed limit) for 30 ms
+    of emulated time (three periods: the next one sees it; it is over before the stop
+    watches the shafts, which would rightly call a shaft still driven "not stopped")."""
 
-    def keep() -> None:
-        end = time.monotonic() + 0.2
-        while time.monotonic() < end and emu.servo(1).torque_on:  # until the stop turns it off
-            with emu._lock:
-                emu.physics.x[0, 1] = 40.0
-            time.sleep(0.001)
+    def keep(e) -> None:
+        if e.servo(1).torque_on:
+            e.physics.x[0, 1] = 40.0
 
-    threading.Thread(target=keep, daemon=True).start()
+    emu.each_period(keep, 0.03)
 
 
-def _slip_encoder(emu, plan) -> None:  # noqa: ANN001
+def _slip_encoder(emu, plan) -> None:
     with emu._lock:
         emu.servo(2).fw.turn_offset_ticks += 2048  # servo 2 reads half a turn off
 
@@ -75,9 +70,10 @@ CASES = {
     "input-voltage": (lambda emu, plan: emu.set_supply_voltage(8.0), (), "torque-off"),
     "temperature": (lambda emu, plan: emu.heat(1, 43.0), (), "hold"),
     "communication": (lambda emu, plan: emu.drop_responses(8, servo_id=2), (), "torque-off"),
+    # a 30 ms late answer (within the SDK's 34 ms timeout) stretches a 10 ms period to 40 ms
     "overrun": (
-        lambda emu, plan: emu.delay_responses(0.08, 1, servo_id=2),
-        ("session.safety.overrun_factor=5", "session.safety.disabled_monitors=[]"),
+        lambda emu, plan: emu.delay_responses(0.03, 1, servo_id=2),
+        ("session.safety.overrun_factor=3", "session.safety.disabled_monitors=[]"),
         "torque-off",
     ),
 }
@@ -133,17 +129,17 @@ def test_monitor_stops_the_session(monitor, tmp_path):
 
 
 def _state(**kw) -> DeviceState:
-    base = dict(
-        position_rad=np.zeros(2),
-        velocity_rad_s=np.zeros(2),
-        pwm_duty=np.zeros(2),
-        load=np.zeros(2),
-        input_voltage_v=np.full(2, 12.0),
-        temperature_c=np.full(2, 30.0),
-        hardware_error=np.zeros(2, dtype=np.int64),
-        watchdog_tripped=np.zeros(2, dtype=bool),
-        realtime_tick_ms=np.zeros(2, dtype=np.int64),
-    )
+    base = {
+        "position_rad": np.zeros(2),
+        "velocity_rad_s": np.zeros(2),
+        "pwm_duty": np.zeros(2),
+        "load": np.zeros(2),
+        "input_voltage_v": np.full(2, 12.0),
+        "temperature_c": np.full(2, 30.0),
+        "hardware_error": np.zeros(2, dtype=np.int64),
+        "watchdog_tripped": np.zeros(2, dtype=bool),
+        "realtime_tick_ms": np.zeros(2, dtype=np.int64),
+    }
     base.update(kw)
     return DeviceState(**base)
 

@@ -15,17 +15,16 @@ import math
 
 import numpy as np
 import pytest
+from hw_helpers import BAUD
+from session_helpers import RATE_HZ, run_on_emulator, short_scenario
 
 from cadel.config import load_scenario
 from cadel.errors import ConfigError, TrajectoryError
 from cadel.hardware.bus import DynamixelBus
 from cadel.hardware.emulator import Emulator
 from cadel.hardware.log import log_columns
-from cadel.hardware.session import PROFILE_ACCEL_FRACTION, prepare_session, run_session
 from cadel.report.session import session_metrics, simulated_outcome
-
-from hw_helpers import BAUD
-from session_helpers import RATE_HZ, run_on_emulator, short_scenario
+from cadel.session import PROFILE_ACCEL_FRACTION, prepare_session, run_session
 
 FACTORS = {"pwm": 2.0, "position-stream": 3.0, "profile": 6.0}
 
@@ -95,7 +94,7 @@ def test_position_stream_writes_the_converted_gains(tmp_path):
 def test_profile_segments_are_time_based_goals():
     plan = prepare_session(short_scenario("profile"))
     assert plan.setup.mode == "profile"
-    assert PROFILE_ACCEL_FRACTION == pytest.approx(1 - 1 / 1.875)
+    assert pytest.approx(1 - 1 / 1.875) == PROFILE_ACCEL_FRACTION
 
 
 def test_position_stream_refuses_a_non_pid_controller():
@@ -104,7 +103,7 @@ def test_position_stream_refuses_a_non_pid_controller():
 
 
 def test_an_invalid_scenario_never_starts_the_motors(tmp_path):
-    with pytest.raises(ConfigError, match="session.controller"):
+    with pytest.raises(ConfigError, match=r"session.controller"):
         load_scenario(overrides=["session.controller=nope"])
     bad = load_scenario(
         overrides=["trajectory.segments[0].to_deg=80"]
@@ -131,21 +130,47 @@ def test_homing_moves_an_offset_start_pose_to_the_start(tmp_path):
 
 def test_cadel_run_on_the_emulator_and_log_show(tmp_path):
     from click.testing import CliRunner
-
-    from cadel.cli.main import cli
     from session_helpers import SHORT
 
+    from cadel.cli.main import cli
+
     log = tmp_path / "cli.jsonl"
-    r = CliRunner().invoke(cli, ["run", "--set", SHORT, "--set", "session.rate_hz=100",
-                                 "--set", 'session.safety.disabled_monitors=["overrun"]', "--log", str(log)])
+    r = CliRunner().invoke(
+        cli,
+        [
+            "run",
+            "--set",
+            SHORT,
+            "--set",
+            "session.rate_hz=100",
+            "--set",
+            'session.safety.disabled_monitors=["overrun"]',
+            "--log",
+            str(log),
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert "cadel emulator" in r.output and "completed" in r.output and "cycle 1/1" in r.output
     r = CliRunner().invoke(cli, ["log", "show", str(log)])
     assert r.exit_code == 0 and "ended        completed" in r.output
     # a safety stop is a one-line error with a non-zero exit status
-    r = CliRunner().invoke(cli, ["run", "--set", SHORT, "--set", "session.rate_hz=100",
-                                 "--set", "session.pwm_limit=0.05",
-                                 "--set", "session.safety.max_tracking_error_deg=1",
-                                 "--set", 'session.safety.disabled_monitors=["overrun"]',
-                                 "--log", str(tmp_path / "stop.jsonl")])
+    r = CliRunner().invoke(
+        cli,
+        [
+            "run",
+            "--fast",
+            "--set",
+            SHORT,
+            "--set",
+            "session.rate_hz=100",
+            "--set",
+            "session.pwm_limit=0.05",
+            "--set",
+            "session.safety.max_tracking_error_deg=1",
+            "--set",
+            'session.safety.disabled_monitors=["overrun"]',
+            "--log",
+            str(tmp_path / "stop.jsonl"),
+        ],
+    )
     assert r.exit_code != 0 and "tracking error" in r.output

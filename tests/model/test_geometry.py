@@ -36,10 +36,14 @@ def test_round_trip_over_whole_range_and_jacobian(geo):
     assert np.max(np.abs(back - a)) < 1e-12 * 10  # a few ulps of ~1 rad over the range
     # Jacobian and higher derivatives against central differences
     h = 1e-6
-    l, dl, d2l = geo.cable_length_derivatives(a)
-    np.testing.assert_allclose(dl, (geo.cable_length(a + h) - geo.cable_length(a - h)) / (2 * h), atol=1e-8)
-    np.testing.assert_allclose(d2l, (geo.jacobian(a + h) - geo.jacobian(a - h)) / (2 * h), atol=1e-6)
-    th, J, Ja, Jaa = geo.motor_angle_derivatives(a)
+    _l, dl, d2l = geo.cable_length_derivatives(a)
+    np.testing.assert_allclose(
+        dl, (geo.cable_length(a + h) - geo.cable_length(a - h)) / (2 * h), atol=1e-8
+    )
+    np.testing.assert_allclose(
+        d2l, (geo.jacobian(a + h) - geo.jacobian(a - h)) / (2 * h), atol=1e-6
+    )
+    _th, J, Ja, Jaa = geo.motor_angle_derivatives(a)
     np.testing.assert_allclose(J, -dl / geo.pulley_radius_m, rtol=1e-12)
     _, Jp, Jap, _ = geo.motor_angle_derivatives(a + h)
     _, Jm, Jam, _ = geo.motor_angle_derivatives(a - h)
@@ -62,14 +66,18 @@ def test_motor_angle_is_zero_at_reference_pose_and_flexion_winds():
 
 
 def test_inverse_outside_range_is_a_clear_error():
-    with pytest.raises(GeometryError, match=r"motor angle must lie in \[.*\] rad for this geometry, got 1000"):
+    with pytest.raises(
+        GeometryError, match=r"motor angle must lie in \[.*\] rad for this geometry, got 1000"
+    ):
         THESIS.elbow_angle(1000.0)
     with pytest.raises(GeometryError, match="cable length must lie in"):
         THESIS.elbow_angle_from_length(2.0)
 
 
 def test_bad_geometry_is_refused():
-    with pytest.raises(ConfigError, match="pulley.radius_m must be a finite number > 0, got -0.01"):
+    with pytest.raises(
+        ConfigError, match=r"pulley.radius_m must be a finite number > 0, got -0.01"
+    ):
         CableGeometry((0.0, 0.15), 0.25, 0.0, -0.01)
     with pytest.raises(ConfigError, match="the patient's range of motion"):
         THESIS.check_range(math.radians(-95), math.radians(60), what="patient's range of motion")

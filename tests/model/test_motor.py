@@ -8,8 +8,12 @@ from cadel.units import rpm_to_rad_s
 
 def xl430_12v():
     return MotorParams.from_datasheet(
-        stall_torque_nm=1.5, stall_current_a=1.4, no_load_speed_rad_s=rpm_to_rad_s(61.0),
-        voltage_v=12.0, rotor_inertia_kg_m2=3e-8, gear_ratio=258.5,
+        stall_torque_nm=1.5,
+        stall_current_a=1.4,
+        no_load_speed_rad_s=rpm_to_rad_s(61.0),
+        voltage_v=12.0,
+        rotor_inertia_kg_m2=3e-8,
+        gear_ratio=258.5,
     )
 
 
@@ -33,8 +37,12 @@ def test_datasheet_estimation_reproduces_hand_computed_numbers():
 @pytest.mark.parametrize("volt,torque,current,rpm", [(11.1, 1.4, 1.3, 57.0), (9.0, 1.0, 1.0, 47.0)])
 def test_other_rated_voltages(volt, torque, current, rpm):
     m = MotorParams.from_datasheet(
-        stall_torque_nm=torque, stall_current_a=current, no_load_speed_rad_s=rpm_to_rad_s(rpm),
-        voltage_v=volt, rotor_inertia_kg_m2=3e-8, gear_ratio=258.5,
+        stall_torque_nm=torque,
+        stall_current_a=current,
+        no_load_speed_rad_s=rpm_to_rad_s(rpm),
+        voltage_v=volt,
+        rotor_inertia_kg_m2=3e-8,
+        gear_ratio=258.5,
     )
     assert m.stall_torque_nm(volt) == pytest.approx(torque, rel=1e-12)
     assert m.no_load_speed_rad_s(volt) == pytest.approx(rpm_to_rad_s(rpm), rel=1e-12)
@@ -63,7 +71,8 @@ def test_linear_model_reproduces_no_load_speed_and_stall_torque(model):
 def test_time_constant_and_driver_components():
     m = xl430_12v()
     assert m.time_constant_s() == pytest.approx(
-        m.resistance_ohm * m.inertia_kg_m2
+        m.resistance_ohm
+        * m.inertia_kg_m2
         / (m.resistance_ohm * m.friction_nm_s_per_rad + m.torque_constant_nm_per_a**2)
     )
     d = DriverParams.from_components(10e3, 10e3, 10e3, 10e3, 100e-9)  # eqs 2.9, 2.10
@@ -74,8 +83,14 @@ def test_time_constant_and_driver_components():
 def test_inconsistent_datasheet_is_refused():
     with pytest.raises(ConfigError, match="inconsistent"):
         MotorParams.from_datasheet(
-            stall_torque_nm=1.5, stall_current_a=1.4, no_load_speed_rad_s=20.0, voltage_v=12.0,
-            rotor_inertia_kg_m2=3e-8, gear_ratio=258.5,
+            stall_torque_nm=1.5,
+            stall_current_a=1.4,
+            no_load_speed_rad_s=20.0,
+            voltage_v=12.0,
+            rotor_inertia_kg_m2=3e-8,
+            gear_ratio=258.5,
         )
-    with pytest.raises(ConfigError, match=r"motor.resistance_ohm must be a finite number > 0, got -1"):
+    with pytest.raises(
+        ConfigError, match=r"motor.resistance_ohm must be a finite number > 0, got -1"
+    ):
         xl430_12v().with_(resistance_ohm=-1)

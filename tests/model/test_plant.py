@@ -6,7 +6,9 @@ from scipy.integrate import solve_ivp
 
 from cadel.errors import ConfigError
 from cadel.model import NonlinearPlant
-from cadel.units import GRAVITY_M_S2
+
+#: The default scenario's local gravity (standard gravity), written out here.
+STANDARD_GRAVITY_M_S2 = 9.80665
 
 
 def test_gravity_opposes_flexion(model):
@@ -30,12 +32,16 @@ def test_load_shared_through_the_cable_jacobian(model):
     a = np.linspace(-1.0, 1.0, 41)
     l = g.cable_length(a)
     ld = model.load
-    expected = ld.mass_kg * GRAVITY_M_S2 * ld.com_distance_m * l * g.pulley_radius_m / (2 * L * M)
+    expected = (
+        ld.mass_kg * STANDARD_GRAVITY_M_S2 * ld.com_distance_m * l * g.pulley_radius_m / (2 * L * M)
+    )
     np.testing.assert_allclose(model.motor_load_torque(a), expected, rtol=1e-12)
     assert np.argmax(model.motor_load_torque(a)) == 0
     # virtual work: sum of cable power equals elbow power
     tension = model.cable_tension(a)
-    np.testing.assert_allclose(2 * tension * np.abs(g.jacobian(a)), ld.gravity_torque(a), rtol=1e-12)
+    np.testing.assert_allclose(
+        2 * tension * np.abs(g.jacobian(a)), ld.gravity_torque(a), rtol=1e-12
+    )
 
 
 def test_static_hold_is_an_equilibrium(model):
@@ -64,10 +70,15 @@ def test_linearisation_matches_the_jacobian_of_the_nonlinear_plant(model):
     for j in range(2):
         dx = np.zeros_like(x0)
         dx[0, j] = eps
-        cols.append((plant.derivatives(x0 + dx, u0)[0][1] - plant.derivatives(x0 - dx, u0)[0][1]) / (2 * eps))
+        cols.append(
+            (plant.derivatives(x0 + dx, u0)[0][1] - plant.derivatives(x0 - dx, u0)[0][1])
+            / (2 * eps)
+        )
     dx = np.zeros_like(x0)
     dx[0, 2:4] = eps  # both drivers together: the per-motor model
-    cols.append((plant.derivatives(x0 + dx, u0)[0][1] - plant.derivatives(x0 - dx, u0)[0][1]) / (2 * eps))
+    cols.append(
+        (plant.derivatives(x0 + dx, u0)[0][1] - plant.derivatives(x0 - dx, u0)[0][1]) / (2 * eps)
+    )
     assert f0[1] == pytest.approx(0.0, abs=1e-9)
     np.testing.assert_allclose(cols, lin.A[1, :3], rtol=1e-5, atol=1e-6)
 
@@ -79,11 +90,17 @@ def test_exact_step_agrees_with_tight_reference_integration(model):
     volts = 2.0 + 3.0 * np.sin(np.arange(120) * 0.05)
     x = x0.copy()
     xr = x0[0].copy()
-    for k, v in enumerate(volts):
+    for v in volts:
         u = np.array([[v, v * 0.9]])
         x = plant.step(x, u, dt)
-        sol = solve_ivp(lambda t, y: plant.derivatives(y[None, :], u)[0], (0, dt), xr,
-                        method="DOP853", rtol=1e-12, atol=1e-14)
+        sol = solve_ivp(
+            lambda t, y, u=u: plant.derivatives(y[None, :], u)[0],
+            (0, dt),
+            xr,
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-14,
+        )
         xr = sol.y[:, -1]
     assert abs(x[0, 0] - xr[0]) < 1e-8
 
@@ -107,7 +124,9 @@ def test_batch_rows_are_independent_and_equal_single_runs(model):
 def test_inductance_adds_a_current_state(scenario):
     from cadel.model import DeviceModel
 
-    m = DeviceModel.from_scenario(scenario.with_overrides(["device.motor.armature_inductance_h=0.002"]))
+    m = DeviceModel.from_scenario(
+        scenario.with_overrides(["device.motor.armature_inductance_h=0.002"])
+    )
     plant = NonlinearPlant(m, coupled=False, n_motors=1)
     assert plant.state_names == ("theta1", "omega1", "u_drv1", "i_a1")
     x = plant.initial_state(1)

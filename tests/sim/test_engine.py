@@ -3,11 +3,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cadel.control.base import Measurement, Reference
+from cadel.control.factory import design_all
 from cadel.errors import ConfigError
 from cadel.model import NonlinearPlant
 from cadel.sim.engine import SimOptions, simulate
 from cadel.sim.metrics import run_metrics
-from cadel.sim.study import design_all, run_scenario
+from cadel.sim.study import run_scenario
 from cadel.trajectory import plan_trajectory
 from cadel.units import RAD_PER_TICK
 
@@ -34,11 +35,29 @@ def test_engine_agrees_with_tight_radau_reference_of_the_same_sampled_loop(model
     x = plant.initial_state(1, elbow_angle_rad=traj.start_angle_rad)[0]
     worst = 0.0
     for k in range(n):
-        r = Reference(*(a[k : k + 1] for a in (ref.theta, ref.dtheta, ref.ddtheta, ref.dddtheta, ref.load_torque)))
+        r = Reference(
+            *(
+                a[k : k + 1]
+                for a in (
+                    ref.theta,
+                    ref.dtheta,
+                    ref.ddtheta,
+                    ref.dddtheta,
+                    ref.load_torque,
+                    ref.dload_torque,
+                )
+            )
+        )
         u = ctrl.step(Measurement(np.array([x[0]])), r)
         uu = np.array([[u[0], u[0]]])
-        sol = solve_ivp(lambda _t, y: plant.derivatives(y[None, :], uu)[0], (0.0, ctrl.dt_s), x,
-                        method="Radau", rtol=1e-10, atol=1e-12)
+        sol = solve_ivp(
+            lambda _t, y, uu=uu: plant.derivatives(y[None, :], uu)[0],
+            (0.0, ctrl.dt_s),
+            x,
+            method="Radau",
+            rtol=1e-10,
+            atol=1e-12,
+        )
         x = sol.y[:, -1]
         worst = max(worst, abs(x[0] - res.signals["theta"][0, k + 1]))
         assert res.signals["u"][0, k] == pytest.approx(u[0], abs=1e-6)
@@ -49,7 +68,9 @@ def test_a_batch_equals_single_runs_bit_for_bit(model, setup):
     traj, designs = setup
     ctrl = designs["poles-spec+ff"].controller
     heavy = model.with_load(mass_kg=2.1).load
-    batch = simulate(ctrl, NonlinearPlant(model, loads=[model.load, heavy, model.load, model.load]), traj)
+    batch = simulate(
+        ctrl, NonlinearPlant(model, loads=[model.load, heavy, model.load, model.load]), traj
+    )
     one = simulate(ctrl, NonlinearPlant(model), traj)
     one_heavy = simulate(ctrl, NonlinearPlant(model, loads=[heavy]), traj)
     for name, sig in batch.signals.items():
@@ -80,9 +101,13 @@ def test_a_large_batch_without_imperfections_equals_single_runs(model, setup):
     traj, designs = setup
     ctrl = designs["pid-spec+ff"].controller
     loads = [model.with_load(mass_kg=m).load for m in np.linspace(1.1, 2.1, 10)]
-    batch = simulate(ctrl, NonlinearPlant(model, loads=loads), traj, options=SimOptions(record_every=10))
+    batch = simulate(
+        ctrl, NonlinearPlant(model, loads=loads), traj, options=SimOptions(record_every=10)
+    )
     for i in (0, 4, 9):
-        one = simulate(ctrl, NonlinearPlant(model, loads=[loads[i]]), traj, options=SimOptions(record_every=10))
+        one = simulate(
+            ctrl, NonlinearPlant(model, loads=[loads[i]]), traj, options=SimOptions(record_every=10)
+        )
         for name, sig in batch.signals.items():
             np.testing.assert_array_equal(sig[i], one.signals[name][0], err_msg=f"row {i} {name}")
 
@@ -107,7 +132,13 @@ def test_runs_are_deterministic_for_a_seed(model, setup):
     a = simulate(ctrl, NonlinearPlant(model), traj, options=opts, batch=2)
     b = simulate(ctrl, NonlinearPlant(model), traj, options=opts, batch=2)
     np.testing.assert_array_equal(a.signals["theta"], b.signals["theta"])
-    c = simulate(ctrl, NonlinearPlant(model), traj, options=SimOptions(encoder_quantisation=True, seed=8), batch=2)
+    c = simulate(
+        ctrl,
+        NonlinearPlant(model),
+        traj,
+        options=SimOptions(encoder_quantisation=True, seed=8),
+        batch=2,
+    )
     assert not np.array_equal(a.signals["theta"], c.signals["theta"])
 
 
@@ -142,9 +173,10 @@ def test_an_unstable_design_is_reported_not_raised(scenario):
     by = {o.designed.name: o for o in outcomes}
     assert by["pid-spec"].metrics["stable"] is False
     assert by["poles-spec+ff"].metrics["stable"] in (True, False)  # reported either way, no crash
+    from rich.console import Console
+
     from cadel.cli.simulate_cmd import metrics_table
     from cadel.report.simulation import metrics_rows
-    from rich.console import Console
 
     con = Console(width=160, record=True)
     con.print(metrics_table(metrics_rows(outcomes), "t"))
@@ -152,9 +184,12 @@ def test_an_unstable_design_is_reported_not_raised(scenario):
 
 
 def test_a_saturating_scenario_shows_saturation(scenario):
-    sc = scenario.with_overrides([
-        "trajectory.segments[0].duration_s=4.0", "patient.forearm_mass_kg=2.5",
-    ])
+    sc = scenario.with_overrides(
+        [
+            "trajectory.segments[0].duration_s=4.0",
+            "patient.forearm_mass_kg=2.5",
+        ]
+    )
     _, outcomes = run_scenario(sc, ["pid-thesis", "pid-spec+ff"])
     for o in outcomes:
         m = o.metrics
@@ -172,7 +207,9 @@ def test_anti_windup_and_metrics_in_both_frames(setup, model):
     ratio = np.radians(m["peak_error_elbow_deg"]) / m["peak_error_motor_rad"]
     assert 1 / J.max() * 0.8 < ratio < 1 / J.min() * 1.2
     assert m["min_tension_n"] > model.pretension_n and m["slack"] is False
-    assert m["cable_length_min_mm"] == pytest.approx(1000 * model.geometry.cable_length(np.radians(60)), rel=1e-3)
+    assert m["cable_length_min_mm"] == pytest.approx(
+        1000 * model.geometry.cable_length(np.radians(60)), rel=1e-3
+    )
 
 
 def test_continuous_controller_option_agrees_with_a_tight_radau_reference(model, setup):
@@ -187,15 +224,34 @@ def test_continuous_controller_option_agrees_with_a_tight_radau_reference(model,
 
     def ref_fn(t):
         r = traj.motor_reference(model, np.array([t]))
-        return np.array([r.theta[0], r.dtheta[0], r.ddtheta[0], r.dddtheta[0], r.load_torque[0]])
+        return np.array(
+            [
+                r.theta[0],
+                r.dtheta[0],
+                r.ddtheta[0],
+                r.dddtheta[0],
+                r.load_torque[0],
+                r.dload_torque[0],
+            ]
+        )
 
     x0 = plant.initial_state(1, elbow_angle_rad=traj.start_angle_rad)[0]
     z0 = np.concatenate([x0, np.zeros(ctrl.n_states)])
     t = np.arange(int(T / 1e-3) + 1) * 1e-3
-    sol = solve_ivp(closed_loop_rhs(plant, ctrl, ref_fn), (0, T), z0, method="Radau", rtol=1e-10, atol=1e-12, t_eval=t)
+    sol = solve_ivp(
+        closed_loop_rhs(plant, ctrl, ref_fn),
+        (0, T),
+        z0,
+        method="Radau",
+        rtol=1e-10,
+        atol=1e-12,
+        t_eval=t,
+    )
     fine = simulate(ctrl, plant, traj, options=SimOptions(continuous_controller=True))
     err_fine = np.max(np.abs(fine.signals["theta"][0][: len(t)] - sol.y[0]))
-    coarse = simulate(ctrl, plant, traj, options=SimOptions(continuous_controller=True, continuous_step_s=5e-3))
+    coarse = simulate(
+        ctrl, plant, traj, options=SimOptions(continuous_controller=True, continuous_step_s=5e-3)
+    )
     np.testing.assert_allclose(coarse.t_s[:3], [0.0, 5e-3, 1e-2])
     err_coarse = np.max(np.abs(coarse.signals["theta"][0][: len(t[::5])] - sol.y[0][::5]))
     sampled = simulate(ctrl, plant, traj)
@@ -222,7 +278,11 @@ def test_continuous_option_batch_equals_single_runs(model, setup):
 def test_continuous_option_refuses_sampling_imperfections(model, setup):
     traj, designs = setup
     with pytest.raises(ConfigError, match="continuous-controller option"):
-        simulate(designs["pid-spec"].controller, NonlinearPlant(model), traj,
-                 options=SimOptions(continuous_controller=True, encoder_quantisation=True))
+        simulate(
+            designs["pid-spec"].controller,
+            NonlinearPlant(model),
+            traj,
+            options=SimOptions(continuous_controller=True, encoder_quantisation=True),
+        )
     with pytest.raises(ConfigError, match="continuous_step_s"):
         SimOptions(continuous_controller=True, continuous_step_s=-1.0)

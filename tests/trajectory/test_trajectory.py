@@ -1,5 +1,3 @@
-import math
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -7,13 +5,14 @@ from hypothesis import strategies as st
 
 from cadel.errors import TrajectoryError
 from cadel.trajectory import build_trajectory, plan_trajectory, quintic_coeffs, via_point_coeffs
-from cadel.trajectory.plan import Trajectory
 from cadel.trajectory.polynomial import Piece, evaluate
 
 
 @settings(max_examples=100, deadline=None)
 @given(
-    st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(0.05, 60.0),
+    st.floats(-1.5, 1.5),
+    st.floats(-1.5, 1.5),
+    st.floats(0.05, 60.0),
 )
 def test_quintic_boundary_conditions(q0, q1, T):
     p = [Piece(0.0, T, quintic_coeffs(q0, q1, T), "s")]
@@ -45,15 +44,28 @@ def test_via_points_are_continuous_to_the_second_derivative(durations, angles):
         v = evaluate(pieces, np.array([tj]))
         assert v[0][0] == pytest.approx(q[j], abs=1e-8)
         if 0 < j < len(times) - 1:
-            left = [np.polynomial.polynomial.polyval(durations[j - 1], pieces[j - 1].derivative_coeffs(o)) for o in range(3)]
-            right = [np.polynomial.polynomial.polyval(0.0, pieces[j].derivative_coeffs(o)) for o in range(3)]
+            left = [
+                np.polynomial.polynomial.polyval(
+                    durations[j - 1], pieces[j - 1].derivative_coeffs(o)
+                )
+                for o in range(3)
+            ]
+            right = [
+                np.polynomial.polynomial.polyval(0.0, pieces[j].derivative_coeffs(o))
+                for o in range(3)
+            ]
             np.testing.assert_allclose(left, right, atol=1e-7 * (1 + max(map(abs, left))))
     start = evaluate(pieces, np.array([0.0]))
     last = pieces[-1]
-    end = [np.polynomial.polynomial.polyval(last.duration_s, last.derivative_coeffs(o)) for o in (1, 2)]
+    end = [
+        np.polynomial.polynomial.polyval(last.duration_s, last.derivative_coeffs(o)) for o in (1, 2)
+    ]
     assert abs(start[1][0]) < 1e-9 and abs(start[2][0]) < 1e-9
     scale = 1 + max(abs(c) for c in last.coeffs)
-    assert abs(end[0]) < 1e-9 * scale / last.duration_s and abs(end[1]) < 1e-8 * scale / last.duration_s**2
+    assert (
+        abs(end[0]) < 1e-9 * scale / last.duration_s
+        and abs(end[1]) < 1e-8 * scale / last.duration_s**2
+    )
 
 
 def test_default_is_the_thesis_cycle(scenario, model):
@@ -77,11 +89,46 @@ def test_motor_reference_uses_the_chain_rule(scenario, model):
 
 
 @pytest.mark.parametrize(
+    "overrides", [(), ("patient.gyration_radius_m=0.3", "patient.joint_damping_nm_s_per_rad=2.0")]
+)
+def test_the_load_torque_rate_is_the_derivative_of_the_load_torque(overrides):
+    # dload_torque (the chain rule of C = tau/(n J)) against a central difference of
+    # load_torque itself, on the default arm and on a heavy, damped one
+    from cadel.config import load_scenario
+    from cadel.model.plant import DeviceModel
+
+    sc = load_scenario(None, list(overrides))
+    model = DeviceModel.from_scenario(sc)
+    tr = plan_trajectory(sc, model)
+    t = np.linspace(0.3, 49.7, 3001)
+    h = 1e-5
+    r = tr.motor_reference(model, t)
+    rp, rm = tr.motor_reference(model, t + h), tr.motor_reference(model, t - h)
+    fd = (rp.load_torque - rm.load_torque) / (2 * h)
+    scale = np.max(np.abs(r.dload_torque))
+    assert scale > 1e-3  # a real rate [N*m/s]
+    np.testing.assert_allclose(r.dload_torque, fd, rtol=0, atol=1e-6 * scale)
+    # held still (the pauses) the rate is zero; not at a segment's start, where the
+    # quintic starts with a jerk (the arm's I_e alpha''' / (n J))
+    rest = tr.motor_reference(model, np.array([11.0, 37.0]))
+    np.testing.assert_allclose(rest.dload_torque, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
     "override,match",
     [
-        ("trajectory.segments[0].to_deg=70", r"trajectory.segments\[0\] reaches 70.0 deg .* outside the patient's range of motion \[-65.0, 65.0\] deg"),
-        ("trajectory.segments[0].duration_s=1.0", r"trajectory.segments\[0\] peak speed 112.5 deg/s .* exceeds patient.max_speed_deg_s = 60.0"),
-        ("patient.max_acceleration_deg_s2=2", r"trajectory.segments\[0\] peak acceleration 3.5 deg/s\^2 .* exceeds patient.max_acceleration_deg_s2 = 2.0"),
+        (
+            "trajectory.segments[0].to_deg=70",
+            r"trajectory.segments\[0\] reaches 70.0 deg .* outside the patient's range of motion \[-65.0, 65.0\] deg",
+        ),
+        (
+            "trajectory.segments[0].duration_s=1.0",
+            r"trajectory.segments\[0\] peak speed 112.5 deg/s .* exceeds patient.max_speed_deg_s = 60.0",
+        ),
+        (
+            "patient.max_acceleration_deg_s2=2",
+            r"trajectory.segments\[0\] peak acceleration 3.5 deg/s\^2 .* exceeds patient.max_acceleration_deg_s2 = 2.0",
+        ),
     ],
 )
 def test_unsafe_motions_are_refused_with_segment_and_value(scenario, override, match):
@@ -92,11 +139,17 @@ def test_unsafe_motions_are_refused_with_segment_and_value(scenario, override, m
 
 def test_slackening_motion_is_refused(scenario):
     # a fast extension with a light arm: gravity cannot follow, the cables would go slack
-    sc = scenario.with_overrides([
-        "patient.max_speed_deg_s=360", "patient.max_acceleration_deg_s2=100000",
-        "trajectory.segments[1].duration_s=0.65", "device.cable.pretension_n=2",
-    ])
-    with pytest.raises(TrajectoryError, match=r"cable tension of -?\d+\.\d+ N at t = .* a cable would go slack"):
+    sc = scenario.with_overrides(
+        [
+            "patient.max_speed_deg_s=360",
+            "patient.max_acceleration_deg_s2=100000",
+            "trajectory.segments[1].duration_s=0.65",
+            "device.cable.pretension_n=2",
+        ]
+    )
+    with pytest.raises(
+        TrajectoryError, match=r"cable tension of -?\d+\.\d+ N at t = .* a cable would go slack"
+    ):
         plan_trajectory(sc)
 
 
@@ -113,14 +166,21 @@ def test_repetitions_and_via_points(scenario):
     sc = scenario.with_overrides(["trajectory.repetitions=3"])
     tr = build_trajectory(sc)
     assert tr.duration_s == pytest.approx(150.0)
-    via = scenario.with_overrides([
-        "trajectory.kind=via-points",
-        "trajectory.via_points=[{at_s=0, angle_deg=0}, {at_s=8, angle_deg=40}, {at_s=20, angle_deg=-40}, {at_s=30, angle_deg=0}]",
-    ])
+    via = scenario.with_overrides(
+        [
+            "trajectory.kind=via-points",
+            "trajectory.via_points=[{at_s=0, angle_deg=0}, {at_s=8, angle_deg=40}, {at_s=20, angle_deg=-40}, {at_s=30, angle_deg=0}]",
+        ]
+    )
     tv = plan_trajectory(via)
     e = tv.elbow(np.array([0.0, 8.0, 20.0, 30.0]))
     np.testing.assert_allclose(np.degrees(e.alpha), [0, 40, -40, 0], atol=1e-9)
     assert len(tv.pieces) == 3
-    bad = scenario.with_overrides(["trajectory.kind=via-points", "trajectory.via_points=[{at_s=0, angle_deg=0}, {at_s=0, angle_deg=10}]"])
+    bad = scenario.with_overrides(
+        [
+            "trajectory.kind=via-points",
+            "trajectory.via_points=[{at_s=0, angle_deg=0}, {at_s=0, angle_deg=10}]",
+        ]
+    )
     with pytest.raises(TrajectoryError, match=r"via_points\[1\].at_s must be later"):
         build_trajectory(bad)

@@ -62,7 +62,7 @@ def calibrate(
     from cadel.errors import ConfigError
     from cadel.hardware.bus import DynamixelBus
     from cadel.hardware.calibration import Calibration, CalibrationError, calibrate_bus
-    from cadel.hardware.session import prepare_session, session_scenario
+    from cadel.session import prepare_session, session_scenario
 
     sc = session_scenario(load(scenario, overrides), port=port, baud=baud)
     ses = sc.session
@@ -87,12 +87,14 @@ def calibrate(
             "and still?",
             abort=True,
         )
-    bus = DynamixelBus(ses.port, ses.baud)
+    bus = DynamixelBus(ses.port, ses.baud, latency_timer_ms=ses.latency_timer_ms)
     bus.open(plan.setup)
     try:
         cal = calibrate_bus(bus, sc, model, alpha, path=path, previous=previous, force=force)
     finally:
         bus.close()
-    console.print(f"calibrated at elbow {math.degrees(alpha):.1f} deg: " + ", ".join(
-        f"servo {s.id} zero {s.zero_ticks} ticks" for s in cal.servos))
+    console.print(
+        f"calibrated at elbow {math.degrees(alpha):.1f} deg: "
+        + ", ".join(f"servo {s.id} zero {s.zero_ticks} ticks" for s in cal.servos)
+    )
     console.print(f"calibration written to {path}")

@@ -1,17 +1,23 @@
-"""Options shared by the commands: the scenario argument and ``--set`` overrides."""
+"""Options shared by the commands: the scenario argument and ``--set`` overrides.
+
+Imported by every command module when ``cadel --help`` lists them: it loads click and
+rich only, and the scenario machinery (pydantic) when a command loads a scenario.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 from rich.console import Console
 
-from cadel.config import Scenario, load_scenario
+if TYPE_CHECKING:
+    from cadel.config import Scenario
 
 F = TypeVar("F", bound=Callable[..., Any])
+
 
 def _console(stderr: bool = False) -> Console:
     c = Console(stderr=stderr, highlight=False)
@@ -42,6 +48,8 @@ def scenario_options(func: F) -> F:
 
 def load(scenario: Path | None, overrides: tuple[str, ...]) -> Scenario:
     """Load the scenario file (or the built-in default) with overrides."""
+    from cadel.config import load_scenario
+
     return load_scenario(scenario, overrides)
 
 

@@ -5,12 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-from rich.markup import escape
-from rich.table import Table
 
 from cadel.cli.common import console, load, scenario_options
-from cadel.config import default_scenario_text
-from cadel.config.scenario import unit_of
 from cadel.errors import ConfigError
 from cadel.io import atomic_write_text
 
@@ -38,6 +34,8 @@ def init(path: Path, force: bool) -> None:
     """
     if path.exists() and not force:
         raise ConfigError(f"{str(path)!r} already exists; use --force to overwrite it")
+    from cadel.config import default_scenario_text
+
     atomic_write_text(path, default_scenario_text())
     console.print(f"wrote the default scenario to {path}")
 
@@ -51,6 +49,11 @@ def show(scenario: Path | None, overrides: tuple[str, ...]) -> None:
     Example:
       cadel config show --set device.supply_voltage_v=11.1
     """
+    from rich.markup import escape
+    from rich.table import Table
+
+    from cadel.config.scenario import unit_of
+
     sc = load(scenario, overrides)
     table = Table(title=f"scenario: {sc.source}", show_lines=False)
     table.add_column("setting")

@@ -3,30 +3,90 @@
 Each command group lives in its own module and is registered here.  Library errors
 (:class:`cadel.errors.CadelError`) become one-line messages with exit status 2; a
 ``--debug`` flag shows the traceback instead.
+
+Start-up is kept light: a command's module is imported only when that command (or the
+help listing every command) needs it, and the command modules import the library
+(numpy, numba, python-control, matplotlib ...) inside their functions, so
+``cadel --version`` loads click and nothing of the library.
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator, MutableMapping
 from importlib import import_module
 
 import click
 
-from cadel import __version__
+from cadel._version import __version__
 from cadel.errors import CadelError
 
 #: (module, attribute) of every command registered on the ``cadel`` group.
-_COMMANDS: tuple[tuple[str, str], ...] = (
-    ("cadel.cli.config_cmd", "config"),
-    ("cadel.cli.plan_cmd", "plan"),
-    ("cadel.cli.design_cmd", "design"),
-    ("cadel.cli.simulate_cmd", "simulate"),
-    ("cadel.cli.emulate_cmd", "emulate"),
-    ("cadel.cli.calibrate_cmd", "calibrate"),
-    ("cadel.cli.run_cmd", "run"),
-    ("cadel.cli.log_cmd", "log"),
-    ("cadel.cli.report_cmd", "report"),
-)
+_COMMANDS: dict[str, tuple[str, str]] = {
+    "config": ("cadel.cli.config_cmd", "config"),
+    "plan": ("cadel.cli.plan_cmd", "plan"),
+    "design": ("cadel.cli.design_cmd", "design"),
+    "simulate": ("cadel.cli.simulate_cmd", "simulate"),
+    "emulate": ("cadel.cli.emulate_cmd", "emulate"),
+    "calibrate": ("cadel.cli.calibrate_cmd", "calibrate"),
+    "run": ("cadel.cli.run_cmd", "run"),
+    "log": ("cadel.cli.log_cmd", "log"),
+    "report": ("cadel.cli.report_cmd", "report"),
+}
+
+
+class _LazyCommands(MutableMapping[str, click.Command]):
+    """The ``commands`` of the ``cadel`` group: each imported from its module on first use.
+
+    Listing the names (``cadel --help`` sorts them, the parser looks one up) imports
+    nothing; reading a command imports its module once.  A module that does not exist
+    yet (a command group not built) leaves its name out.
+    """
+
+    def __init__(self, table: dict[str, tuple[str, str]]) -> None:
+        self._table = dict(table)
+        self._loaded: dict[str, click.Command] = {}
+
+    def _load(self, name: str) -> click.Command | None:
+        if name in self._loaded:
+            return self._loaded[name]
+        module, attr = self._table[name]
+        try:
+            cmd = getattr(import_module(module), attr)
+        except ModuleNotFoundError as err:
+            if err.name != module:
+                raise
+            del self._table[name]
+            return None
+        self._loaded[name] = cmd
+        return cmd
+
+    def __getitem__(self, name: str) -> click.Command:
+        if name not in self._table and name not in self._loaded:
+            raise KeyError(name)
+        cmd = self._load(name)
+        if cmd is None:
+            raise KeyError(name)
+        return cmd
+
+    def __setitem__(self, name: str, cmd: click.Command) -> None:
+        self._table.pop(name, None)
+        self._loaded[name] = cmd
+
+    def __delitem__(self, name: str) -> None:
+        if name not in self._table and name not in self._loaded:
+            raise KeyError(name)
+        self._table.pop(name, None)
+        self._loaded.pop(name, None)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(dict.fromkeys([*self._table, *self._loaded]))
+
+    def __len__(self) -> int:
+        return len(set(self._table) | set(self._loaded))
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._table or name in self._loaded
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -46,12 +106,7 @@ def cli(ctx: click.Context, debug: bool) -> None:
     ctx.obj["debug"] = debug
 
 
-for _module, _attr in _COMMANDS:
-    try:
-        cli.add_command(getattr(import_module(_module), _attr))
-    except ModuleNotFoundError as _err:  # a command group not built yet
-        if _err.name != _module:
-            raise
+cli.commands = _LazyCommands(_COMMANDS)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,13 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-from rich.table import Table
 
 from cadel.cli.common import console, load, out_option, scenario_options
 from cadel.io import atomic_directory
-from cadel.model import DeviceModel
-from cadel.trajectory import plan_trajectory
-from cadel.trajectory.summary import summarise
 
 
 @click.command()
@@ -28,6 +24,12 @@ def plan(scenario: Path | None, overrides: tuple[str, ...], out_dir: Path) -> No
     Example:
       cadel plan --set trajectory.segments[0].duration_s=8 --out plan-out
     """
+    from rich.table import Table
+
+    from cadel.model import DeviceModel
+    from cadel.trajectory import plan_trajectory
+    from cadel.trajectory.summary import summarise
+
     sc = load(scenario, overrides)
     model = DeviceModel.from_scenario(sc)
     traj = plan_trajectory(sc, model)

@@ -51,6 +51,12 @@ class SignalStop(CadelError):
     type=click.Path(dir_okay=False, path_type=Path),
     help="Log file (default: session.log_dir/session-<time>-<mode>.jsonl).",
 )
+@click.option(
+    "--fast",
+    is_flag=True,
+    help="On cadel's emulator only: run as fast as the machine computes instead of in real "
+    "time (the result is the same; the emulator runs in lock-step with the session).",
+)
 def run(
     scenario: Path | None,
     overrides: tuple[str, ...],
@@ -58,6 +64,7 @@ def run(
     baud: int | None,
     cycles: int | None,
     log_path: Path | None,
+    fast: bool,
 ) -> None:
     """Run SCENARIO's therapy cycle on the two servos, logged and watched by the safety monitors.
 
@@ -66,29 +73,32 @@ def run(
     mode (pwm, position-stream or profile), shows live progress, returns to the start
     pose and ends with a verified torque off (or hold).  Ctrl-C, SIGTERM and SIGHUP stop
     in a controlled way.  Without a port it runs on cadel's emulator (coupled, wire
-    timing), so it works on any machine.  Every input is checked, and the log opened,
+    timing) in lock-step with the session, so it works the same on any machine, idle or
+    busy (--fast: faster than real time).  Every input is checked, and the log opened,
     before the torque goes on.
 
-    
+    \b
     Exit status: 0 completed; 2 a safety stop or a refused start; 3 a servo did not
     confirm the stop (it names the servo); 130 Ctrl-C; 143 SIGTERM; 129 SIGHUP.
 
     \b
     Example:
       cadel run --set trajectory.segments[0].duration_s=12
+      cadel run --fast --cycles 2
       cadel run my-patient.toml --port /dev/ttyUSB0 --baud 1000000 --cycles 3
       cadel log show cadel-out/sessions/session-*.jsonl
     """
-    from cadel.hardware.session import prepare_session, run_session, session_scenario
+    from cadel.session import prepare_session, run_session, session_scenario
 
     sc = session_scenario(load(scenario, overrides), cycles=cycles, port=port, baud=baud)
     plan = prepare_session(sc)  # every check before anything is opened
 
-    def started(plan, info) -> None:  # noqa: ANN001
+    def started(plan, info) -> None:
         where = (
             info.port
             if info.kind == "bus"
-            else f"{info.port} (cadel emulator, coupled, wire timing)"
+            else f"{info.port} (cadel emulator, coupled, wire timing, lock-step"
+            f"{', as fast as it computes' if fast else ', real time'})"
         )
         console.print(
             f"{plan.mode} mode, controller {plan.controller_name or '-'}, "
@@ -106,7 +116,7 @@ def run(
 
     last = [0.0]
 
-    def line(p) -> str:  # noqa: ANN001
+    def line(p) -> str:
         return (
             f"{p.phase:6s} cycle {p.cycle}/{p.cycles}  t {p.t_s:6.2f}/{p.duration_s:.1f} s  "
             f"error {p.tracking_error_deg:6.2f} deg  supply {p.voltage_v:4.1f} V  "
@@ -119,18 +129,28 @@ def run(
 
         with Live(Text("starting"), console=console, refresh_per_second=4, transient=False) as live:
             res = run_session(
-                plan, log_path=log_path, progress=lambda p: live.update(Text(line(p))),
-                on_start=started, handle_signals=True,
+                plan,
+                log_path=log_path,
+                progress=lambda p: live.update(Text(line(p))),
+                on_start=started,
+                handle_signals=True,
+                emulator_pace=0.0 if fast else 1.0,
             )
     else:  # piped: one line every 2 s
 
-        def progress(p) -> None:  # noqa: ANN001
+        def progress(p) -> None:
             if p.t_s - last[0] >= 2.0 or p.t_s < last[0]:
                 last[0] = p.t_s
                 console.print(line(p), highlight=False, markup=False)
 
-        res = run_session(plan, log_path=log_path, progress=progress, on_start=started,
-                          handle_signals=True)
+        res = run_session(
+            plan,
+            log_path=log_path,
+            progress=progress,
+            on_start=started,
+            handle_signals=True,
+            emulator_pace=0.0 if fast else 1.0,
+        )
     s = res.summary
 
     def ms(key: str) -> float:
@@ -149,8 +169,10 @@ def run(
     for m in res.stop.messages:
         err_console.print(f"[{'bold red' if not res.stop.ok else 'yellow'}]{m}[/]")
     for m in s.get("calibration_problems") or []:
-        err_console.print(f"[bold yellow]warning:[/] the calibration file was not updated ({m}); "
-                          "run 'cadel calibrate' before the next session")
+        err_console.print(
+            f"[bold yellow]warning:[/] the calibration file was not updated ({m}); "
+            "run 'cadel calibrate' before the next session"
+        )
     console.print(f"log written to {res.log_path}")
     if not res.stop.ok:
         raise StopNotConfirmed(

@@ -10,7 +10,6 @@ the expectation.
 from __future__ import annotations
 
 import copy
-import math
 import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -20,6 +19,12 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from cadel.config.controllers import (
+    ControllerSpecBase,
+    first_spec_error,
+    show_value,
+    spec_error_sentence,
+)
 from cadel.config.schema import ScenarioModel
 from cadel.errors import ConfigError
 
@@ -50,31 +55,32 @@ class Scenario:
     overrides: tuple[str, ...] = ()
 
     @property
-    def device(self):  # noqa: ANN201 - pydantic section
+    def device(self):
         return self.model.device
 
     @property
-    def patient(self):  # noqa: ANN201
+    def patient(self):
         return self.model.patient
 
     @property
-    def trajectory(self):  # noqa: ANN201
+    def trajectory(self):
         return self.model.trajectory
 
     @property
-    def specs(self):  # noqa: ANN201
+    def specs(self):
         return self.model.specs
 
     @property
-    def simulation(self):  # noqa: ANN201
+    def simulation(self):
         return self.model.simulation
 
     @property
-    def session(self):  # noqa: ANN201
+    def session(self):
         return self.model.session
 
     @property
-    def controllers(self) -> tuple[dict[str, Any], ...]:
+    def controllers(self) -> tuple[ControllerSpecBase, ...]:
+        """The typed ``[[controllers]]`` specs, the scenario's ``[specs]`` filled in."""
         return self.model.controllers
 
     def as_dict(self) -> dict[str, Any]:
@@ -144,20 +150,9 @@ def load_scenario(path: str | Path | None = None, overrides: Iterable[str] = ())
 def validate(data: Mapping[str, Any]) -> ScenarioModel:
     """Validate raw scenario data; raise :class:`ConfigError` with the first problem."""
     try:
-        model = ScenarioModel.model_validate(dict(data))
+        return ScenarioModel.model_validate(dict(data))
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, data)) from None
-    _validate_controllers(model)
-    return model
-
-
-def _validate_controllers(model: ScenarioModel) -> None:
-    try:
-        from cadel.control.factory import validate_controller_spec
-    except ImportError:  # the design suite is optional for config-only use
-        return
-    for i, spec in enumerate(model.controllers):
-        validate_controller_spec(spec, where=f"controllers[{i}]")
 
 
 def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> None:
@@ -240,6 +235,7 @@ _MESSAGES = {
     "extra_forbidden": "is not a known setting",
     "missing": "is required",
     "literal_error": "must be one of {expected}",
+    "enum": "must be one of {expected}",
     "tuple_type": "must be an array",
     "too_short": "must have {min_length} items",
     "too_long": "must have {max_length} items",
@@ -250,8 +246,18 @@ _MESSAGES = {
 
 
 def format_validation_error(err: ValidationError, data: Mapping[str, Any]) -> str:
-    """One sentence for the first error of a pydantic ``ValidationError``."""
-    e = err.errors(include_url=False)[0]
+    """One sentence for the first error of a pydantic ``ValidationError``.
+
+    An error inside a ``[[controllers]]`` table is worded by
+    :func:`cadel.config.controllers.spec_error_sentence` (``controllers[1].alpha must be
+    a finite number > 0, got -1``), an unknown key of that table first.
+    """
+    errors = err.errors(include_url=False)
+    e = errors[0]
+    if len(e["loc"]) >= 2 and e["loc"][0] == "controllers" and isinstance(e["loc"][1], int):
+        head = e["loc"][:2]
+        first = first_spec_error([x for x in errors if x["loc"][:2] == head])
+        return spec_error_sentence({**first, "loc": first["loc"][2:]}, f"controllers[{head[1]}]")
     loc = _format_loc(e["loc"])
     kind = e["type"]
     ctx = {
@@ -275,7 +281,7 @@ def format_validation_error(err: ValidationError, data: Mapping[str, Any]) -> st
     if kind == "missing":
         return f"{loc} {text}"
     value = e.get("input")
-    return f"{loc} {text}, got {_show(value)}"
+    return f"{loc} {text}, got {show_value(value)}"
 
 
 def _format_loc(loc: tuple[Any, ...]) -> str:
@@ -288,16 +294,6 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
         else:
             out += ("." if out else "") + str(part)
     return out
-
-
-def _show(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"  # as written in TOML
-    if isinstance(value, float) and math.isfinite(value):
-        return repr(value)
-    if isinstance(value, str):
-        return repr(value)
-    return str(value)
 
 
 def _flatten(d: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
@@ -313,10 +309,26 @@ def _flatten(d: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]
 
 
 _SUFFIX_UNITS = {
-    "_m": "m", "_kg": "kg", "_s": "s", "_v": "V", "_a": "A", "_nm": "N·m", "_deg": "deg",
-    "_rpm": "rpm", "_hz": "Hz", "_n": "N", "_h": "H", "_ohm": "Ω", "_kg_m2": "kg·m²",
-    "_deg_s": "deg/s", "_deg_s2": "deg/s²", "_nm_s_per_rad": "N·m·s/rad", "_nm_per_a": "N·m/A",
+    "_m": "m",
+    "_kg": "kg",
+    "_s": "s",
+    "_v": "V",
+    "_a": "A",
+    "_nm": "N·m",
+    "_deg": "deg",
+    "_rpm": "rpm",
+    "_hz": "Hz",
+    "_n": "N",
+    "_h": "H",
+    "_ohm": "Ω",
+    "_kg_m2": "kg·m²",
+    "_deg_s": "deg/s",
+    "_deg_s2": "deg/s²",
+    "_nm_s_per_rad": "N·m·s/rad",
+    "_nm_per_a": "N·m/A",
     "_rad_s": "rad/s",
+    "_m_s2": "m/s²",
+    "_ms": "ms",
 }
 
 
@@ -324,7 +336,7 @@ def unit_of(key: str) -> str:
     """The unit encoded in a key's suffix (longest match), or '' for dimensionless."""
     name = key.split(".")[-1].split("[")[0]
     best = ""
-    for suf, unit in _SUFFIX_UNITS.items():
+    for suf in _SUFFIX_UNITS:
         if name.endswith(suf) and len(suf) > len(best):
             best = suf
     if key.endswith("overshoot"):

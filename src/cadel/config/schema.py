@@ -23,9 +23,15 @@ from pydantic import (
     Field,
     StrictFloat,
     StrictInt,
+    ValidationInfo,
+    field_serializer,
     field_validator,
     model_validator,
 )
+
+from cadel.config.controllers import ControllerSpec, ControllerSpecBase
+from cadel.kinds import Monitor, SessionMode, StopBehaviour
+from cadel.units import EARTH_GRAVITY_RANGE_M_S2, STANDARD_GRAVITY_M_S2
 
 #: Anatomical limits of the elbow angle alpha [deg] (alpha = anatomical flexion - 90 deg):
 #: -10 deg of hyperextension to 160 deg of passive flexion.
@@ -33,20 +39,7 @@ ANATOMICAL_RANGE_DEG: tuple[float, float] = (-100.0, 70.0)
 
 #: The safety monitors of ``cadel run``, by the name a stop reports
 #: (``session.safety.disabled_monitors`` lists names from here).
-MONITOR_NAMES: tuple[str, ...] = (
-    "communication",
-    "hardware-error",
-    "watchdog",
-    "torque",
-    "input-voltage",
-    "temperature",
-    "disagreement",
-    "range-of-motion",
-    "speed",
-    "tracking-error",
-    "overrun",
-    "start-pose",
-)
+MONITOR_NAMES: tuple[str, ...] = tuple(m.value for m in Monitor)
 
 #: Monitors that protect the patient directly and can never be disabled: a lost bus, a
 #: servo fault, a silent host, torque that is not what it should be, the arm leaving its
@@ -111,12 +104,26 @@ class CableSection(_Section):
 class DeviceSection(_Section):
     n_motors: StrictInt = Field(2, ge=1, le=8)
     supply_voltage_v: StrictFloat = Field(12.0, ge=6.5, le=12.0)
+    #: Local gravity at the device's site [m/s^2], on Earth (9.7 .. 9.9); the forearm's
+    #: weight in every model (plant, design model, emulator) uses it.
+    gravity_m_s2: StrictFloat = STANDARD_GRAVITY_M_S2
     motor_mounting: tuple[Literal["normal", "mirrored"], ...] = ("normal", "mirrored")
     motor: MotorSection = MotorSection()
     gearbox: GearboxSection = GearboxSection()
     driver: DriverSection = DriverSection()
     pulley: PulleySection = PulleySection()
     cable: CableSection = CableSection()
+
+    @field_validator("gravity_m_s2")
+    @classmethod
+    def _gravity_on_earth(cls, v: float) -> float:
+        lo, hi = EARTH_GRAVITY_RANGE_M_S2
+        if not lo <= v <= hi:
+            raise ValueError(
+                f"must be the local gravity on Earth, a number in [{lo:g}, {hi:g}] m/s^2 "
+                f"(standard gravity {STANDARD_GRAVITY_M_S2}), got {v!r}"
+            )
+        return v
 
     @model_validator(mode="after")
     def _mounting_per_motor(self) -> DeviceSection:
@@ -187,7 +194,9 @@ class TrajectorySection(_Section):
     @model_validator(mode="after")
     def _kind_has_data(self) -> TrajectorySection:
         if self.kind == "quintic" and not self.segments:
-            raise ValueError("trajectory.segments must list at least one segment for kind 'quintic'")
+            raise ValueError(
+                "trajectory.segments must list at least one segment for kind 'quintic'"
+            )
         if self.kind == "via-points" and len(self.via_points) < 2:
             raise ValueError(
                 "trajectory.via_points must list at least two points (start and end) for kind "
@@ -210,6 +219,9 @@ class SimulationSection(_Section):
     coulomb_friction_nm: StrictFloat = Field(0.0, ge=0)
     seed: StrictInt = 0
     plant_overrides: tuple[str, ...] = ()
+    #: Integrate the controller in continuous time with the plant instead of sampling it
+    #: at controller_rate_hz (``SimOptions.continuous_controller``, :mod:`cadel.sim.continuous`).
+    continuous_controller: bool = False
 
 
 class SessionSafetySection(_Section):
@@ -288,7 +300,7 @@ MIN_PERIODS_PER_WATCHDOG = 2
 class SessionSection(_Section):
     """How ``cadel run`` drives the motors (the hardware session)."""
 
-    mode: Literal["pwm", "position-stream", "profile"] = "pwm"
+    mode: SessionMode = SessionMode.PWM
     #: Name of one of the scenario's [[controllers]]; "" = the first one.  In
     #: position-stream mode it must be a PID design (its gains go into the servos).
     controller: str = ""
@@ -300,7 +312,7 @@ class SessionSection(_Section):
     #: Therapy cycles (repetitions of the planned trajectory) per session.
     cycles: StrictInt = Field(1, ge=1, le=10000)
     #: What the motors do after the session or a safety stop: "torque-off" or "hold".
-    stop: Literal["torque-off", "hold"] = "torque-off"
+    stop: StopBehaviour = StopBehaviour.TORQUE_OFF
     #: Duration of the controlled stop before torque off / hold [s].
     stop_duration_s: StrictFloat = Field(0.2, ge=0, le=5)
     #: Folder of the session logs.
@@ -329,6 +341,10 @@ class SessionSection(_Section):
     settle_s: StrictFloat = Field(0.5, ge=0.2, le=5)
     #: Bus Watchdog [s] (20 ms steps, 0.02-2.54 s): the servos stop if the host falls silent.
     watchdog_s: StrictFloat = Field(0.1, ge=0.02, le=2.54)
+    #: The SDK's latency timer for the port [ms] (dynamixel-sdk ``LATENCY_TIMER``: a
+    #: status packet is waited for 2x it + 2 ms + its wire time).  16 matches a USB
+    #: adapter's default latency timer; it must not be below the adapter's.
+    latency_timer_ms: StrictFloat = Field(16.0, ge=1.0, le=1000.0)
     #: PWM Limit as a fraction of full duty (also bounds every controller command).
     pwm_limit: StrictFloat = Field(1.0, gt=0, le=1.0)
     safety: SessionSafetySection = SessionSafetySection()
@@ -383,9 +399,27 @@ class ScenarioModel(_Section):
     patient: PatientSection = PatientSection()
     trajectory: TrajectorySection
     specs: SpecsSection = SpecsSection()
-    controllers: tuple[dict[str, Any], ...] = ()
+    #: One typed spec per table (:mod:`cadel.config.controllers`); a table that sets
+    #: neither settling_time_s nor overshoot takes those of [specs].
+    controllers: tuple[ControllerSpec, ...] = ()
     simulation: SimulationSection = SimulationSection()
     session: SessionSection = SessionSection()
+
+    @field_validator("controllers")
+    @classmethod
+    def _controllers_take_the_specs(
+        cls, v: tuple[ControllerSpecBase, ...], info: ValidationInfo
+    ) -> tuple[ControllerSpecBase, ...]:
+        specs = info.data.get("specs")  # validated before (field order); absent if invalid
+        if specs is None:
+            return v
+        return tuple(c.with_default_specs(specs.settling_time_s, specs.overshoot) for c in v)
+
+    @field_serializer("controllers")
+    def _controllers_as_written(self, v: tuple[ControllerSpecBase, ...]) -> list[dict[str, Any]]:
+        # the tables as the file wrote them: a dump re-validates to the same scenario and
+        # a later [specs] override still reaches the tables that do not set their own
+        return [c.as_table() for c in v]
 
     @model_validator(mode="after")
     def _cross_checks(self) -> ScenarioModel:
@@ -395,8 +429,8 @@ class ScenarioModel(_Section):
                 f"device.cable.anchor_distance_m must not exceed patient.forearm_length_m "
                 f"({pat.forearm_length_m}), got {cab.anchor_distance_m}"
             )
-        names = [c.get("name") for c in self.controllers]
-        dup = sorted({n for n in names if n is not None and names.count(n) > 1})
+        names = [c.name for c in self.controllers]
+        dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ValueError(f"controllers must have unique names, got duplicates {dup}")
         lo, hi = pat.range_of_motion_deg

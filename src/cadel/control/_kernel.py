@@ -11,18 +11,107 @@ of N equals N single runs bit for bit).
 
 from __future__ import annotations
 
-import numba
-import numpy as np
+import functools
+import hashlib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
+import numpy as np
+from numba.core import caching
+
+from cadel._jit import njit
 from cadel.model._kernels import FUSED_MAX_ROWS
 
 _NB = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
-@numba.njit(**{**_NB, "inline": "always"})
+# -- on-disk cache of the kernels that embed other modules' kernels -------------------------
+# Numba stamps a cached function with the source of its own file only, while the code it
+# stores embeds every function it calls and every global it reads, from other files too
+# (numba documents this limitation: "Cache invalidation fails to recognize changes in
+# functions defined in a different file").  The controller step below reads
+# ``FUSED_MAX_ROWS`` of the plant kernels, and the simulator's loop (:mod:`cadel.sim._loop`,
+# which imports this module first) embeds both: without a wider stamp, an edit of
+# ``model/_kernels.py`` would leave the simulator running the old physics.  The locator
+# below is numba's own (it keeps the folder numba picks), with a stamp that also covers
+# the sources of all of cadel's kernel modules.
+
+#: The kernel modules (relative to the cadel package) whose code the stamped functions embed.
+KERNEL_SOURCES = ("model/_kernels.py", "control/_kernel.py", "sim/_loop.py")
+_PACKAGE = Path(__file__).resolve().parent.parent
+
+
+@functools.cache
+def _source_hash(path: Path, mtime_ns: int, size: int) -> bytes:
+    return hashlib.sha256(path.read_bytes()).digest()
+
+
+def kernel_sources_stamp() -> tuple[bytes, ...]:
+    """SHA-256 of each of :data:`KERNEL_SOURCES` (as they are on disk now)."""
+    out = []
+    for rel in KERNEL_SOURCES:
+        path = _PACKAGE / rel
+        try:
+            st = path.stat()
+        except OSError:  # not a plain file (a zipped install): numba's own stamp only
+            out.append(b"")
+            continue
+        out.append(_source_hash(path, st.st_mtime_ns, st.st_size))
+    return tuple(out)
+
+
+class _KernelSourcesLocator(caching._CacheLocator):
+    """Numba's locator for a function of cadel, stamped also with :data:`KERNEL_SOURCES`."""
+
+    def __init__(self, inner: caching._CacheLocator) -> None:
+        self._inner = inner
+
+    def ensure_cache_path(self) -> None:
+        self._inner.ensure_cache_path()
+
+    def get_cache_path(self) -> str:
+        return self._inner.get_cache_path()
+
+    def get_source_stamp(self) -> object:
+        return (self._inner.get_source_stamp(), kernel_sources_stamp())
+
+    def get_disambiguator(self) -> str:
+        return self._inner.get_disambiguator()
+
+    @classmethod
+    def from_function(
+        cls, py_func: Callable[..., Any], py_file: str
+    ) -> _KernelSourcesLocator | None:
+        if not py_func.__module__.startswith("cadel."):
+            return None
+        for other in _LOCATORS:
+            if other is not cls:
+                inner = other.from_function(py_func, py_file)
+                if inner is not None:
+                    return cls(inner)
+        return None
+
+
+# numba >= 0.61 names the class CacheImpl, 0.60 _CacheImpl.  A locator is chosen when a
+# function is decorated: this runs before the decorators below and those of _loop.
+_CACHE_IMPL: Any = getattr(caching, "CacheImpl", None)
+if _CACHE_IMPL is None:  # numba 0.60 (numba's own types name the class of the newer versions)
+    _CACHE_IMPL = getattr(caching, "_CacheImpl")  # noqa: B009
+_LOCATORS: list[type[caching._CacheLocator]] = _CACHE_IMPL._locator_classes
+_LOCATORS[:] = [c for c in _LOCATORS if c.__qualname__ != _KernelSourcesLocator.__qualname__]
+_LOCATORS.insert(0, _KernelSourcesLocator)
+
+
+@njit(**_NB, inline="always")
 def controller_output_lanes(
-    X: np.ndarray, W: np.ndarray, C: np.ndarray, D: np.ndarray, u_max: float,
-    Uo: np.ndarray, Vo: np.ndarray,
+    X: np.ndarray,
+    W: np.ndarray,
+    C: np.ndarray,
+    D: np.ndarray,
+    u_max: float,
+    Uo: np.ndarray,
+    Vo: np.ndarray,
 ) -> None:
     """``v = C x + D w`` and ``u = clip(v, -u_max, u_max)`` of every row into ``Vo``, ``Uo``.
 
@@ -62,10 +151,18 @@ def controller_output_lanes(
         Uo[r] = min(max(Vo[r], -u_max), u_max)
 
 
-@numba.njit(**{**_NB, "inline": "always"})
+@njit(**_NB, inline="always")
 def controller_step_lanes(
-    X: np.ndarray, W: np.ndarray, Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray,
-    D: np.ndarray, Ld: np.ndarray, u_max: float, XN: np.ndarray, Uo: np.ndarray,
+    X: np.ndarray,
+    W: np.ndarray,
+    Ad: np.ndarray,
+    Bd: np.ndarray,
+    C: np.ndarray,
+    D: np.ndarray,
+    Ld: np.ndarray,
+    u_max: float,
+    XN: np.ndarray,
+    Uo: np.ndarray,
     Vo: np.ndarray,
 ) -> None:
     """One sample of ``v = C x + D w; u = clip(v); x+ = Ad x + Bd w + Ld (u - v)``.
@@ -114,10 +211,16 @@ def controller_step_lanes(
                 XN[i, r] += c * (Uo[r] - Vo[r])
 
 
-@numba.njit(**_NB)
+@njit(**_NB)
 def controller_step_rows(
-    X: np.ndarray, W: np.ndarray, Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray,
-    D: np.ndarray, Ld: np.ndarray, u_max: float,
+    X: np.ndarray,
+    W: np.ndarray,
+    Ad: np.ndarray,
+    Bd: np.ndarray,
+    C: np.ndarray,
+    D: np.ndarray,
+    Ld: np.ndarray,
+    u_max: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`controller_step_lanes` for row-major ``X`` (rows, n_c), ``W`` (rows, 7):
     ``(X_next, u, v)``."""

@@ -9,7 +9,9 @@ from cadel.errors import ConfigError
 from cadel.model.linear import LinearPlant
 
 
-def as_matrix(value: ArrayLike, name: str, shape: tuple[int, int] | None = None) -> NDArray[np.float64]:
+def as_matrix(
+    value: ArrayLike, name: str, shape: tuple[int, int] | None = None
+) -> NDArray[np.float64]:
     """Convert ``value`` to a finite float64 2-D array, checking its shape by name."""
     try:
         arr = np.array(value, dtype=float, ndmin=2)
@@ -34,7 +36,9 @@ def as_poles(poles: ArrayLike, name: str = "poles") -> NDArray[np.complex128]:
         raise ConfigError(f"{name} must be a non-empty list of finite numbers, got {p.tolist()}")
     for lam in p[np.abs(p.imag) > 0]:
         if np.min(np.abs(p - np.conj(lam))) > 1e-9 * max(1.0, abs(lam)):
-            raise ConfigError(f"{name} must contain complex poles in conjugate pairs, {lam} has none")
+            raise ConfigError(
+                f"{name} must contain complex poles in conjugate pairs, {lam} has none"
+            )
     return p
 
 
@@ -60,5 +64,7 @@ def second_order_coefficients(plant: LinearPlant) -> tuple[float, float, float]:
     if abs(n1) > 1e-12 * max(1.0, abs(n0)):
         raise ConfigError("plant must have no finite zero for polynomial matching (C B != 0)")
     if n0 == 0:
-        raise ConfigError("plant must have a nonzero gain for polynomial matching, got C adj(A) B = 0")
+        raise ConfigError(
+            "plant must have a nonzero gain for polynomial matching, got C adj(A) B = 0"
+        )
     return n0, a1, a0

@@ -1,7 +1,7 @@
 """The runtime controller interface shared by the simulator and the hardware loop.
 
 Every design compiles into one linear form (continuous matrices plus their
-discretisation), fed by the 7-vector ``w`` of :data:`W_LAYOUT`::
+discretisation), fed by the 8-vector ``w`` of :data:`W_LAYOUT`::
 
     v = C x + D w
     u = clip(v, -u_max_v, u_max_v)
@@ -26,7 +26,15 @@ from numpy.typing import ArrayLike, NDArray
 from cadel.control._kernel import controller_step_rows
 from cadel.errors import ConfigError
 
-__all__ = ["W_LAYOUT", "W_INDEX", "Reference", "Measurement", "Controller", "LinearController", "discretize"]
+__all__ = [
+    "W_LAYOUT",
+    "W_INDEX",
+    "Reference",
+    "Measurement",
+    "Controller",
+    "LinearController",
+    "discretize",
+]
 
 #: Layout of the controller input vector ``w`` (SI units, motor shaft, per motor).
 W_LAYOUT = (
@@ -37,6 +45,7 @@ W_LAYOUT = (
     "ddtheta_ref",
     "dddtheta_ref",
     "load_torque_ref",
+    "dload_torque_ref",
 )
 #: Index of each name of :data:`W_LAYOUT`.
 W_INDEX = {name: i for i, name in enumerate(W_LAYOUT)}
@@ -56,7 +65,11 @@ class Reference:
     dtheta, ddtheta, dddtheta : ndarray, shape (batch,)
         Its first three time derivatives [rad/s, rad/s^2, rad/s^3] (from the planner).
     load_torque : ndarray, shape (batch,)
-        Load torque the model predicts at the reference pose [N*m] (gravity compensation).
+        Load torque the model predicts along the reference motion [N*m] (gravity
+        compensation, the observer's disturbance input).
+    dload_torque : ndarray, shape (batch,), optional
+        Its time derivative [N*m/s] (the driver lead of the gravity compensation);
+        default 0 (a reference at rest).
     """
 
     theta: NDArray[np.float64]
@@ -64,13 +77,22 @@ class Reference:
     ddtheta: NDArray[np.float64]
     dddtheta: NDArray[np.float64]
     load_torque: NDArray[np.float64]
+    dload_torque: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        if self.dload_torque is None:
+            object.__setattr__(
+                self, "dload_torque", np.zeros_like(np.asarray(self.load_torque, dtype=float))
+            )
 
     @classmethod
     def constant(cls, theta: ArrayLike, load_torque: ArrayLike = 0.0) -> Reference:
-        """A resting reference (zero derivatives)."""
+        """A resting reference (zero derivatives, so a load torque with zero rate)."""
         th = np.atleast_1d(np.asarray(theta, dtype=float))
         z = np.zeros_like(th)
-        return cls(th, z, z, z, np.broadcast_to(np.asarray(load_torque, dtype=float), th.shape).copy())
+        return cls(
+            th, z, z, z, np.broadcast_to(np.asarray(load_torque, dtype=float), th.shape).copy(), z
+        )
 
 
 @dataclass(frozen=True)
@@ -104,7 +126,11 @@ class Controller(Protocol):
 
 
 def discretize(
-    A: NDArray[np.float64], B: NDArray[np.float64], L: NDArray[np.float64], dt_s: float, method: str = "zoh"
+    A: NDArray[np.float64],
+    B: NDArray[np.float64],
+    L: NDArray[np.float64],
+    dt_s: float,
+    method: str = "zoh",
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Discretise ``x' = A x + B w + L d`` with ``w, d`` held over a period.
 
@@ -114,7 +140,7 @@ def discretize(
 
     Returns
     -------
-    (Ad, Bd, Ld) with shapes (nc, nc), (nc, 7), (nc, 1)
+    (Ad, Bd, Ld) with shapes (nc, nc), (nc, N_W), (nc, 1)
     """
     nc = A.shape[0]
     nw, nl = B.shape[1], L.shape[1]
@@ -137,12 +163,20 @@ def discretize(
         lhs = i - A * dt_s / 2.0
         ad = np.linalg.solve(lhs, i + A * dt_s / 2.0)
         bl = np.linalg.solve(lhs, np.hstack([B, L]) * dt_s)
-        return ad, np.ascontiguousarray(bl[:, :nw]), np.ascontiguousarray(bl[:, nw:])
+        return (
+            np.ascontiguousarray(ad, dtype=np.float64),
+            np.ascontiguousarray(bl[:, :nw], dtype=np.float64),
+            np.ascontiguousarray(bl[:, nw:], dtype=np.float64),
+        )
     raise ConfigError(f"discretization must be one of {DISCRETIZATIONS}, got {method!r}")
 
 
 def _matrix(value: ArrayLike, name: str, shape: tuple[int, int]) -> NDArray[np.float64]:
-    arr = np.array(value, dtype=float).reshape(shape) if np.size(value) == shape[0] * shape[1] else None
+    arr = (
+        np.array(value, dtype=float).reshape(shape)
+        if np.size(value) == shape[0] * shape[1]
+        else None
+    )
     if arr is None:
         raise ConfigError(f"controller {name} must have shape {shape}, got {np.shape(value)}")
     if not np.all(np.isfinite(arr)):
@@ -168,7 +202,7 @@ class LinearController:
     name : str
         Label shown in tables and logs.
     A, B, C, D, L : array_like
-        Continuous matrices of shapes (nc, nc), (nc, 7), (1, nc), (1, 7), (nc, 1); see
+        Continuous matrices of shapes (nc, nc), (nc, N_W), (1, nc), (1, N_W), (nc, 1); see
         the module docstring.  ``nc = 0`` (a pure P controller) is allowed.
     dt_s : float
         Sample period [s], > 0.
@@ -219,7 +253,9 @@ class LinearController:
         self.C = _matrix(C, "C", (1, nc))
         self.D = _matrix(D, "D", (1, N_W))
         self.L = _matrix(L, "L", (nc, 1))
-        self.state_names = tuple(state_names) if state_names is not None else tuple(f"x{i}" for i in range(nc))
+        self.state_names = (
+            tuple(state_names) if state_names is not None else tuple(f"x{i}" for i in range(nc))
+        )
         if len(self.state_names) != nc:
             raise ConfigError(f"state_names must hold {nc} names, got {len(self.state_names)}")
         self.Ad, self.Bd, self.Ld = discretize(self.A, self.B, self.L, self.dt_s, discretization)
@@ -244,16 +280,31 @@ class LinearController:
         self._x = np.zeros((int(batch), self.n_states))
 
     def inputs(self, meas: Measurement, ref: Reference) -> NDArray[np.float64]:
-        """Assemble ``w`` of :data:`W_LAYOUT`, shape (batch, 7)."""
+        """Assemble ``w`` of :data:`W_LAYOUT`, shape (batch, 8)."""
         batch = self._x.shape[0]
         if self.uses_velocity and meas.omega is None:
-            raise ConfigError(f"controller {self.name!r} needs measurement.omega (it uses the measured velocity)")
+            raise ConfigError(
+                f"controller {self.name!r} needs measurement.omega (it uses the measured velocity)"
+            )
         omega = meas.omega if meas.omega is not None else 0.0
-        cols = (meas.theta, omega, ref.theta, ref.dtheta, ref.ddtheta, ref.dddtheta, ref.load_torque)
+        cols = (
+            meas.theta,
+            omega,
+            ref.theta,
+            ref.dtheta,
+            ref.ddtheta,
+            ref.dddtheta,
+            ref.load_torque,
+            ref.dload_torque,
+        )
         try:
-            return np.stack([np.broadcast_to(np.asarray(c, dtype=float), (batch,)) for c in cols], axis=1)
+            return np.stack(
+                [np.broadcast_to(np.asarray(c, dtype=float), (batch,)) for c in cols], axis=1
+            )
         except ValueError as err:
-            raise ConfigError(f"measurement and reference arrays must have shape ({batch},) after reset") from err
+            raise ConfigError(
+                f"measurement and reference arrays must have shape ({batch},) after reset"
+            ) from err
 
     def output(self, w: NDArray[np.float64]) -> NDArray[np.float64]:
         """Unsaturated command ``v`` [V], shape (batch,)."""
@@ -263,7 +314,14 @@ class LinearController:
         """Advance one sample and return the saturated command ``u`` [V], shape (batch,)."""
         w = np.ascontiguousarray(self.inputs(meas, ref))
         self._x, u, _ = controller_step_rows(
-            np.ascontiguousarray(self._x), w, self.Ad, self.Bd, self.C, self.D, self.Ld, self.u_max_v
+            np.ascontiguousarray(self._x),
+            w,
+            self.Ad,
+            self.Bd,
+            self.C,
+            self.D,
+            self.Ld,
+            self.u_max_v,
         )
         return u
 

@@ -1,16 +1,17 @@
-"""Design a controller from a plain ``[[controllers]]`` table of a scenario.
+"""Design a controller from a typed ``[[controllers]]`` spec of a scenario.
 
-Every table names its ``method`` and parameters; :func:`validate_controller_spec`
-checks it without designing, :func:`design_controller` designs and compiles it into
-a :class:`~cadel.control.base.LinearController`.  Defaults (all documented in
-:data:`COMMON_KEYS` and :data:`METHOD_KEYS`):
+The specs, their keys, defaults and checks are :mod:`cadel.config.controllers` (one
+pydantic model per method).  Here each method has one design function, registered in
+:data:`DESIGNERS` by :func:`designer`; :func:`design_controller` validates a table if it
+is given one, builds the common :class:`DesignContext` and calls the method's designer,
+which returns a :class:`DesignedController` (the design compiled into a
+:class:`~cadel.control.base.LinearController`).
 
-* specification ``settling_time_s = 0.15`` s and ``overshoot = 0.05`` (the thesis's);
-* PID derivative filter at ``10 w_gc`` with damping ``1/sqrt 2``; anti-windup on with
-  ``K_aw = 1/sqrt(T_i T_d)`` (Åström-Hägglund);
-* servo exosystem ``"constant+sine"`` with ``w_0 = 2 pi / 6 s`` (one 6 s flexion-extension
-  cycle, errata 13: set it from the trajectory's cycle), Luenberger observer at
-  ``5 w_n``, internal-model anti-windup with poles at ``-delta w_n``.
+* ``pid-frequency`` designs on the two-state plant of eq. 3.34 (``include_driver =
+  false``, the thesis's choice) or, with ``include_driver = true``, on the plant with the
+  driver lag the loop really has; every other method designs on the two-state plant;
+* the checks that need the plant or the exosystem (how many poles, the size of ``Q``)
+  are made here, at design time, and name the key.
 
 Example
 -------
@@ -19,23 +20,45 @@ Example
 ...                       dt_s=0.001, u_max_v=12.0)
 >>> d.controller.n_states
 3
+
+Long module: the registry of the design methods, one short designer per method (eleven),
+and the scenario-level ``design_all``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from cadel.control.base import DISCRETIZATIONS, LinearController
+from cadel.config.controllers import (
+    DEFAULT_EXOSYSTEM_FREQUENCY_RAD_S,
+    METHODS,
+    ControllerSpecBase,
+    PdGravitySpec,
+    PidFrequencySpec,
+    PidPolynomialSpec,
+    PidSpecBase,
+    PidThesisSpec,
+    ServoLqrBrysonSpec,
+    ServoLqrExplicitSpec,
+    ServoLqrThesisSpec,
+    ServoPolesExplicitSpec,
+    ServoPolesPolynomialSpec,
+    ServoPolesSpecSpec,
+    ServoPolesThesisSpec,
+    ServoSpecBase,
+    parse_controller_spec,
+)
+from cadel.control.base import LinearController
+from cadel.control.error_space import exosystem_from_name
 from cadel.control.feedforward import Feedforward
 from cadel.control.observer import derivative_estimator, luenberger_observer, observer_poles
 from cadel.control.pid import (
-    DEFAULT_FILTER_CUTOFF_FACTOR,
     THESIS_PID,
     DerivativeFilter,
     PidGains,
@@ -43,9 +66,8 @@ from cadel.control.pid import (
     design_pid_polynomial,
     pid_polynomial_poles,
 )
-from cadel.control.poles import STANDARD_POLYNOMIALS, THESIS_EIGENVALUES, poles_from_specs, standard_polynomial_poles
+from cadel.control.poles import THESIS_EIGENVALUES, poles_from_specs, standard_polynomial_poles
 from cadel.control.realize import pid_controller, servo_controller
-from cadel.control.servo import EXOSYSTEM_NAMES, exosystem_from_name
 from cadel.control.specs import SecondOrderSpec, Specs
 from cadel.control.statefeedback import (
     THESIS_LQR,
@@ -58,262 +80,39 @@ from cadel.control.statefeedback import (
 from cadel.errors import ConfigError
 from cadel.model.linear import LinearPlant
 
+if TYPE_CHECKING:
+    from cadel.config import Scenario
+    from cadel.model.plant import DeviceModel
+
 __all__ = [
     "METHODS",
-    "COMMON_KEYS",
-    "METHOD_KEYS",
+    "DESIGNERS",
     "DEFAULT_EXOSYSTEM_FREQUENCY_RAD_S",
+    "DesignContext",
     "DesignedController",
     "design_controller",
+    "designer",
     "validate_controller_spec",
 ]
 
-#: 2*pi / 6 s: one flexion-extension cycle of 3 s out and 3 s back (errata 13).
-DEFAULT_EXOSYSTEM_FREQUENCY_RAD_S = 2.0 * math.pi / 6.0
 
-_MISSING = object()
+def validate_controller_spec(
+    spec: Mapping[str, Any] | ControllerSpecBase, where: str = "controller"
+) -> ControllerSpecBase:
+    """Check a ``[[controllers]]`` table and return its typed spec, every default filled in.
 
-
-# ----------------------------------------------------------------------------- checks
-def _num(lo: float | None = None, hi: float | None = None, lo_open: bool = True, hi_open: bool = True,
-         optional: bool = False) -> Callable[[str, Any], Any]:
-    def check(where: str, v: Any) -> Any:
-        if v is None and optional:
-            return None
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-        if ok and lo is not None:
-            ok = v > lo if lo_open else v >= lo
-        if ok and hi is not None:
-            ok = v < hi if hi_open else v <= hi
-        if not ok:
-            if lo is not None and hi is not None:
-                rng = f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-            elif lo is not None:
-                rng = f"a finite number {'>' if lo_open else '>='} {lo:g}"
-            else:
-                rng = "a finite number"
-            raise ConfigError(f"{where} must be {rng}, got {v!r}")
-        return float(v)
-    return check
-
-
-def _bool(where: str, v: Any) -> bool:
-    if not isinstance(v, bool):
-        raise ConfigError(f"{where} must be true or false, got {v!r}")
-    return v
-
-
-def _choice(*options: str) -> Callable[[str, Any], str]:
-    def check(where: str, v: Any) -> str:
-        if v not in options:
-            raise ConfigError(f"{where} must be one of {', '.join(repr(o) for o in options)}, got {v!r}")
-        return str(v)
-    return check
-
-
-def _int(lo: int, hi: int) -> Callable[[str, Any], int]:
-    def check(where: str, v: Any) -> int:
-        if not (isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi):
-            raise ConfigError(f"{where} must be an integer in [{lo}, {hi}], got {v!r}")
-        return int(v)
-    return check
-
-
-def _str(where: str, v: Any) -> str:
-    if not (isinstance(v, str) and v.strip()):
-        raise ConfigError(f"{where} must be a non-empty string, got {v!r}")
-    return v
-
-
-def _poles(where: str, v: Any) -> Any:
-    """Poles as numbers, ``[re, im]`` pairs (TOML has no complex) or strings like ``"-1+2j"``."""
-    if v is None:
-        return None
-    if not isinstance(v, (list, tuple)) or not v:
-        raise ConfigError(f"{where} must be a non-empty list of poles, got {v!r}")
-    out = []
-    for i, p in enumerate(v):
-        try:
-            if isinstance(p, str):
-                c = complex(p.replace(" ", "").replace("i", "j"))
-            elif isinstance(p, (list, tuple)) and len(p) == 2:
-                c = complex(float(p[0]), float(p[1]))
-            elif isinstance(p, (int, float)) and not isinstance(p, bool):
-                c = complex(p)
-            else:
-                raise ValueError
-        except (TypeError, ValueError):
-            raise ConfigError(f"{where}[{i}] must be a number, a [re, im] pair or a string like '-1+2j', got {p!r}") from None
-        if not (math.isfinite(c.real) and math.isfinite(c.imag) and c.real < 0):
-            raise ConfigError(f"{where}[{i}] must have a finite negative real part, got {p!r}")
-        out.append(c)
-    arr = np.array(out)
-    for i, c in enumerate(arr):
-        if c.imag != 0 and np.min(np.abs(arr - np.conj(c))) > 1e-9 * abs(c):
-            raise ConfigError(f"{where}[{i}] = {c} needs its complex conjugate in the list")
-    return arr
-
-
-def _positive_list(where: str, v: Any) -> Any:
-    if v is None:
-        return None
-    if not isinstance(v, (list, tuple)) or not v:
-        raise ConfigError(f"{where} must be a non-empty list of numbers > 0, got {v!r}")
-    for i, x in enumerate(v):
-        if not (isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0):
-            raise ConfigError(f"{where}[{i}] must be a finite number > 0, got {x!r}")
-    return np.array(v, dtype=float)
-
-
-def _q_matrix(where: str, v: Any) -> Any:
-    if not isinstance(v, (list, tuple)) or not v:
-        raise ConfigError(f"{where} must be a list (the diagonal) or a list of rows, got {v!r}")
-    try:
-        arr = np.array(v, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{where} must hold numbers only, got {v!r}") from None
-    if arr.ndim == 1:
-        if np.any(arr < 0) or not np.all(np.isfinite(arr)):
-            raise ConfigError(f"{where} diagonal must be finite numbers >= 0, got {v!r}")
-        return np.diag(arr)
-    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
-        raise ConfigError(f"{where} must be square, got shape {arr.shape}")
-    return arr
-
-
-@dataclass(frozen=True)
-class _Key:
-    check: Callable[[str, Any], Any]
-    default: Any
-    doc: str
-
-
-_num_pos = _num(0.0)
-_opt_pos = _num(0.0, optional=True)
-
-#: Keys every method accepts: ``name -> (check, default, doc)``.
-COMMON_KEYS: dict[str, _Key] = {
-    "name": _Key(_str, _MISSING, "label (required)"),
-    "method": _Key(_str, _MISSING, "design method (required), one of METHODS"),
-    "settling_time_s": _Key(_num_pos, 0.15, "5 % settling time [s] (thesis)"),
-    "overshoot": _Key(_num(0.0, 1.0), 0.05, "overshoot fraction (thesis 5 %)"),
-    "feedforward": _Key(_bool, False, "add model-inversion feed-forward (ITMO tracking control)"),
-    "gravity_compensation": _Key(_bool, False, "add u_g = volts_per_nm * load_torque_ref (ITMO eq. 35)"),
-    "feedforward_load_stiffness": _Key(
-        lambda w, v: None if v is None else _bool(w, v), None,
-        "invert the load stiffness too; default: only when gravity compensation is off"),
-    "discretization": _Key(_choice(*DISCRETIZATIONS), "zoh", "'zoh' (exact) or 'tustin'"),
-}
-
-_PID_KEYS: dict[str, _Key] = {
-    "derivative_filter": _Key(_bool, True, "filter the derivative (eq. 3.9); false uses the measured velocity"),
-    "filter_cutoff_rad_s": _Key(_opt_pos, None, "filter cutoff [rad/s]; default filter_cutoff_factor * w_gc"),
-    "filter_cutoff_factor": _Key(_num_pos, DEFAULT_FILTER_CUTOFF_FACTOR, "cutoff as a multiple of w_gc (10)"),
-    "filter_damping": _Key(_num_pos, 1.0 / math.sqrt(2.0), "filter damping zeta_f (1/sqrt 2, errata 11)"),
-    "derivative_on": _Key(_choice("error", "measurement"), "error", "differentiate the error (eq. 3.1) or -theta"),
-    "anti_windup": _Key(_bool, True, "back-calculation anti-windup (Fig. 3.1)"),
-    "anti_windup_gain": _Key(_num(0.0, lo_open=False, optional=True), None,
-                             "K_aw [1/s]; default 1/sqrt(T_i T_d) (PID) or 1/T_i (PI)"),
-}
-
-_SERVO_KEYS: dict[str, _Key] = {
-    "exosystem": _Key(_choice(*EXOSYSTEM_NAMES), "constant+sine", "reference model (eq. 3.41-3.43)"),
-    "exosystem_frequency_rad_s": _Key(_num_pos, DEFAULT_EXOSYSTEM_FREQUENCY_RAD_S, "w_0 of eq. 3.43 (2 pi / 6 s)"),
-    "exosystem_order": _Key(_int(1, 6), 3, "q of the polynomial exosystem s^q"),
-    "observer": _Key(_choice("luenberger", "derivative", "measured"), "luenberger", "velocity source"),
-    "observer_bandwidth_factor": _Key(_num_pos, 5.0, "observer (or derivative) bandwidth / w_n of the spec"),
-    "observer_bandwidth_rad_s": _Key(_opt_pos, None, "explicit observer bandwidth [rad/s]"),
-    "derivative_order": _Key(_int(1, 2), 2, "order of the filtered derivative"),
-    "anti_windup": _Key(_bool, True, "back-calculation into the internal model"),
-    "anti_windup_rate_rad_s": _Key(_opt_pos, None, "internal-model reset rate [rad/s]; default delta * w_n"),
-}
-
-#: Method-specific keys: ``method -> {key: (check, default, doc)}``.
-METHOD_KEYS: dict[str, dict[str, _Key]] = {
-    "pid-thesis": dict(_PID_KEYS),
-    "pid-frequency": {
-        **_PID_KEYS,
-        "alpha": _Key(_num_pos, 4.0, "T_i/T_d (errata 10)"),
-        "structure": _Key(_choice("pid", "pi", "pd"), "pid", "controller structure"),
-        "crossover": _Key(_choice("thesis", "exact"), "thesis", "w_gc = w_n (eq. 3.5) or the exact prototype value"),
-        "crossover_rad_s": _Key(_opt_pos, None, "explicit w_gc [rad/s]"),
-        "phase_margin_deg": _Key(_num(0.0, 180.0, optional=True), None, "explicit phase margin [deg]; default eq. 3.7"),
-        "include_filter_phase": _Key(_bool, True, "design with the filter's phase at w_gc"),
-    },
-    "pid-polynomial": {
-        **_PID_KEYS,
-        "structure": _Key(_choice("pid", "pd"), "pid", "PID (3 poles) or PD (2 poles)"),
-        "real_pole_factor": _Key(_num_pos, 5.0, "third pole at -factor * delta * w_n"),
-        "poles": _Key(_poles, None, "explicit closed-loop poles (3 for PID, 2 for PD)"),
-    },
-    "pd-gravity": {
-        **_PID_KEYS,
-        "poles": _Key(_poles, None, "explicit closed-loop poles (2); default the spec damping at w_n >= 1/(2 delta T_m)"),
-    },
-    "servo-poles-thesis": dict(_SERVO_KEYS),
-    "servo-poles-spec": {
-        **_SERVO_KEYS,
-        "real_pole_factor": _Key(_num_pos, 3.0, "real poles from -factor * delta * w_n"),
-        "real_pole_spread": _Key(_num(0.0, lo_open=False), 0.2, "relative spacing of the real poles"),
-    },
-    "servo-poles-polynomial": {
-        **_SERVO_KEYS,
-        "polynomial": _Key(_choice(*STANDARD_POLYNOMIALS), "bessel", "standard polynomial (ITMO modal control)"),
-        "characteristic_frequency_rad_s": _Key(_opt_pos, None, "scaling w_0 [rad/s]; default w_n of the spec"),
-    },
-    "servo-poles-explicit": {**_SERVO_KEYS, "poles": _Key(_poles, _MISSING, "closed-loop poles (q + n, required)")},
-    "servo-lqr-thesis": dict(_SERVO_KEYS),
-    "servo-lqr-bryson": {
-        **_SERVO_KEYS,
-        "max_deviations": _Key(_positive_list, None,
-                               "largest acceptable |z_i|; default e_max * w_n^i, e_max = 1 deg (see docs)"),
-        "max_error_rad": _Key(_num_pos, math.radians(1.0), "e_max of the default max_deviations [rad]"),
-        "max_input_v": _Key(_opt_pos, None, "input limit [V]; default u_max_v (12 V -> R = 1/144)"),
-    },
-    "servo-lqr-explicit": {
-        **_SERVO_KEYS,
-        "q": _Key(_q_matrix, _MISSING, "Q: diagonal list or matrix (q + n square)"),
-        "r": _Key(_num_pos, _MISSING, "R [1/V^2] > 0"),
-    },
-}
-METHODS = tuple(METHOD_KEYS)
-
-
-def validate_controller_spec(spec: Mapping[str, Any], where: str = "controller") -> dict[str, Any]:
-    """Check a ``[[controllers]]`` table and return it with every default filled in.
+    A thin wrapper over :func:`cadel.config.controllers.parse_controller_spec` for
+    callers that hold a raw table.
 
     Raises
     ------
     ConfigError
         ``{where}.{key} must be ..., got ...`` for the first bad or unknown key.
     """
-    if not isinstance(spec, Mapping):
-        raise ConfigError(f"{where} must be a table, got {type(spec).__name__}")
-    if "method" not in spec:
-        raise ConfigError(f"{where}.method is required, one of {', '.join(METHODS)}")
-    method = spec["method"]
-    if method not in METHOD_KEYS:
-        raise ConfigError(f"{where}.method must be one of {', '.join(METHODS)}, got {method!r}")
-    keys = {**COMMON_KEYS, **METHOD_KEYS[method]}
-    unknown = [k for k in spec if k not in keys]
-    if unknown:
-        raise ConfigError(f"{where}.{unknown[0]} is not a key of method {method!r}; expected one of {', '.join(sorted(keys))}")
-    out: dict[str, Any] = {}
-    for key, k in keys.items():
-        if key in spec:
-            out[key] = k.check(f"{where}.{key}", spec[key])
-        elif k.default is _MISSING:
-            raise ConfigError(f"{where}.{key} is required for method {method!r}")
-        else:
-            out[key] = k.default
-    if method == "pd-gravity" and "gravity_compensation" not in spec:
-        out["gravity_compensation"] = True
-    if out["feedforward_load_stiffness"] is None:
-        out["feedforward_load_stiffness"] = not out["gravity_compensation"]
-    return out
+    return parse_controller_spec(spec, where)
 
 
-# ----------------------------------------------------------------------------- design
+# ----------------------------------------------------------------------------- results
 @dataclass(frozen=True)
 class DesignedController:
     """A designed and compiled controller.
@@ -329,16 +128,15 @@ class DesignedController:
         :class:`~cadel.control.pid.PidFrequencyDesign`,
         :class:`~cadel.control.pid.PidPolynomialDesign` or
         :class:`~cadel.control.statefeedback.ServoDesign`.
-    spec : Mapping
-        The table as given.
-    params : dict
-        The validated table with defaults filled in.
+    spec : ControllerSpecBase
+        The validated spec (one model of :data:`cadel.config.controllers.ControllerSpec`).
     specs : Specs
         Time-domain specification.
     prototype : SecondOrderSpec
         Its second-order prototype.
     design_plant : LinearPlant
-        The plant the design used (``plant.reduced()``).
+        The plant the design used: ``plant.reduced()``, or the plant as given for
+        ``pid-frequency`` with ``include_driver = true``.
     plant : LinearPlant
         The plant given (the analysis uses it).
     feedforward : Feedforward
@@ -348,8 +146,7 @@ class DesignedController:
     method: str
     controller: LinearController
     design: Any
-    spec: Mapping[str, Any]
-    params: dict[str, Any]
+    spec: ControllerSpecBase
     specs: Specs
     prototype: SecondOrderSpec
     design_plant: LinearPlant
@@ -370,22 +167,208 @@ class DesignedController:
         return self.design if isinstance(self.design, ServoDesign) else None
 
 
-def _pid_filter(p: Mapping[str, Any], wgc: float) -> DerivativeFilter | None:
-    if not p["derivative_filter"]:
+@dataclass(frozen=True)
+class DesignContext:
+    """What every design shares: the call's arguments and the spec's common keys, resolved.
+
+    Attributes
+    ----------
+    dt_s : float
+        Controller sample period [s].
+    u_max_v : float
+        Saturation [V].
+    where : str
+        Prefix of error sentences, e.g. ``"controllers[2]"``.
+    specs : Specs
+        ``settling_time_s`` and ``overshoot`` of the spec.
+    prototype : SecondOrderSpec
+        Their second-order prototype (thesis eq. 3.2-3.7, errata 7-8).
+    feedforward : Feedforward
+        The two-degree-of-freedom terms the spec asks for.
+    """
+
+    dt_s: float
+    u_max_v: float
+    where: str
+    specs: Specs
+    prototype: SecondOrderSpec
+    feedforward: Feedforward
+
+    def compile_kwargs(self, spec: ControllerSpecBase) -> dict[str, Any]:
+        """Keyword arguments every ``realize`` function takes."""
+        return {
+            "dt_s": self.dt_s,
+            "u_max_v": self.u_max_v,
+            "feedforward": self.feedforward,
+            "discretization": spec.discretization,
+        }
+
+
+# ----------------------------------------------------------------------------- registry
+#: A design function: ``(spec of its method, plant as given, context) -> DesignedController``.
+Designer = Callable[[Any, LinearPlant, DesignContext], DesignedController]
+F = TypeVar("F", bound=Designer)
+
+#: ``method -> design function(spec, plant, context)``, one per method of :data:`METHODS`.
+DESIGNERS: dict[str, Designer] = {}
+
+
+def designer(*methods: str) -> Callable[[F], F]:
+    """Register a design function for ``methods`` (names of :data:`METHODS`).
+
+    Raises
+    ------
+    ValueError
+        A name that is not a method of :mod:`cadel.config.controllers`, or a method that
+        already has its designer.
+    """
+
+    def register(fn: F) -> F:
+        for m in methods:
+            if m not in METHODS:
+                raise ValueError(
+                    f"designer {fn.__name__}: {m!r} is not a method of cadel.config.controllers"
+                )
+            if m in DESIGNERS:
+                raise ValueError(f"method {m!r} already has the designer {DESIGNERS[m].__name__}")
+        DESIGNERS.update(dict.fromkeys(methods, fn))
+        return fn
+
+    return register
+
+
+def design_controller(
+    spec: ControllerSpecBase | Mapping[str, Any],
+    plant: LinearPlant,
+    *,
+    dt_s: float,
+    u_max_v: float,
+    where: str = "controller",
+) -> DesignedController:
+    """Design the controller a spec (or a raw ``[[controllers]]`` table) describes.
+
+    Parameters
+    ----------
+    spec : ControllerSpecBase or Mapping
+        A typed spec of :mod:`cadel.config.controllers`, or a table it validates.
+    plant : LinearPlant
+        The linearised plant; the design uses ``plant.reduced()`` (two states) except
+        ``pid-frequency`` with ``include_driver = true``, which designs on the plant as
+        given (driver lag included); the feed-forward always uses the plant as given.
+    dt_s : float
+        Controller sample period [s].
+    u_max_v : float
+        Saturation [V] (the supply, 12 V).
+    where : str
+        Prefix of error messages, e.g. ``"controllers[2]"``.
+
+    Raises
+    ------
+    ConfigError
+        Bad or unknown keys, or a count of poles or weights that does not fit the plant.
+    DesignError
+        The design is impossible as specified.
+    """
+    p = parse_controller_spec(spec, where)
+    specs = Specs(p.settling_time_s, p.overshoot)
+    ctx = DesignContext(
+        dt_s=dt_s,
+        u_max_v=u_max_v,
+        where=where,
+        specs=specs,
+        prototype=specs.second_order(),
+        feedforward=Feedforward(
+            model_inversion=p.feedforward,
+            gravity_compensation=p.gravity_compensation,
+            include_load_stiffness=bool(p.feedforward_load_stiffness),
+        ),
+    )
+    return DESIGNERS[p.method](p, plant, ctx)
+
+
+def _result(
+    p: ControllerSpecBase,
+    ctx: DesignContext,
+    ctrl: LinearController,
+    design: Any,
+    design_plant: LinearPlant,
+    plant: LinearPlant,
+) -> DesignedController:
+    return DesignedController(
+        name=p.name,
+        method=p.method,
+        controller=ctrl,
+        design=design,
+        spec=p,
+        specs=ctx.specs,
+        prototype=ctx.prototype,
+        design_plant=design_plant,
+        plant=plant,
+        feedforward=ctx.feedforward,
+    )
+
+
+# ----------------------------------------------------------------------------- PID
+def _pid_filter(p: PidSpecBase, wgc: float) -> DerivativeFilter | None:
+    if not p.derivative_filter:
         return None
-    wc = p["filter_cutoff_rad_s"] if p["filter_cutoff_rad_s"] is not None else p["filter_cutoff_factor"] * wgc
-    return DerivativeFilter(cutoff_rad_s=wc, damping=p["filter_damping"])
+    wc = (
+        p.filter_cutoff_rad_s if p.filter_cutoff_rad_s is not None else p.filter_cutoff_factor * wgc
+    )
+    return DerivativeFilter(cutoff_rad_s=wc, damping=p.filter_damping)
 
 
-def _aw(p: Mapping[str, Any]) -> float | None:
-    return p["anti_windup_gain"] if p["anti_windup"] else 0.0
+def _aw(p: PidSpecBase) -> float | None:
+    return p.anti_windup_gain if p.anti_windup else 0.0
 
 
-def _default_bryson_deviations(p: Mapping[str, Any], proto: SecondOrderSpec, n_z: int) -> NDArray[np.float64]:
-    """``e_max * w_n^i`` for ``z_i``: an error derivative of order i at the loop's bandwidth
-    is about ``w_n^i`` times the error; xi (eq. 3.48) has the order q (theta) and q + 1 (omega)."""
-    wn = proto.natural_frequency_rad_s
-    return p["max_error_rad"] * wn ** np.arange(n_z, dtype=float)
+def _compile_pid(
+    p: PidSpecBase,
+    plant: LinearPlant,
+    ctx: DesignContext,
+    design: Any,
+    gains: PidGains,
+    design_plant: LinearPlant,
+) -> DesignedController:
+    ctrl = pid_controller(
+        p.name, gains, plant, derivative_on=p.derivative_on, **ctx.compile_kwargs(p)
+    )
+    return _result(p, ctx, ctrl, design, design_plant, plant)
+
+
+@designer("pid-thesis")
+def _design_pid_thesis(
+    p: PidThesisSpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    wgc = ctx.prototype.crossover_thesis_rad_s
+    g = THESIS_PID.with_filter(_pid_filter(p, wgc))
+    gains = PidGains(g.kp, g.ki, g.kd, g.derivative_filter, _aw(p))
+    return _compile_pid(p, plant, ctx, gains, gains, plant.reduced())
+
+
+@designer("pid-frequency")
+def _design_pid_frequency(
+    p: PidFrequencySpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    proto = ctx.prototype
+    wgc = p.crossover_rad_s or proto.crossover(p.crossover)
+    pm = (
+        math.radians(p.phase_margin_deg)
+        if p.phase_margin_deg is not None
+        else proto.phase_margin_rad
+    )
+    design_plant = plant if p.include_driver else plant.reduced()
+    design = design_pid_frequency(
+        design_plant,
+        wgc,
+        pm,
+        alpha=p.alpha,
+        structure=p.structure,
+        derivative_filter=_pid_filter(p, wgc),
+        include_filter_phase=p.include_filter_phase,
+        anti_windup_gain=_aw(p),
+    )
+    return _compile_pid(p, plant, ctx, design, design.gains, design_plant)
 
 
 def _pd_poles(proto: SecondOrderSpec, plant: LinearPlant) -> NDArray[np.complex128]:
@@ -402,122 +385,232 @@ def _pd_poles(proto: SecondOrderSpec, plant: LinearPlant) -> NDArray[np.complex1
     return np.array([complex(-d * wn, wd), complex(-d * wn, -wd)])
 
 
-def design_controller(
-    spec: Mapping[str, Any], plant: LinearPlant, *, dt_s: float, u_max_v: float, where: str = "controller"
+def _design_pid_poles(
+    p: PidSpecBase,
+    plant: LinearPlant,
+    ctx: DesignContext,
+    structure: str,
+    poles: NDArray[np.complex128],
 ) -> DesignedController:
-    """Design the controller a ``[[controllers]]`` table describes.
+    want = 2 if structure == "pd" else 3
+    if len(poles) != want:
+        raise ConfigError(
+            f"{ctx.where}.poles must hold {want} poles for a {structure.upper()}, got {len(poles)}"
+        )
+    red = plant.reduced()
+    wgc = ctx.prototype.natural_frequency_rad_s
+    design = design_pid_polynomial(
+        red, poles, derivative_filter=_pid_filter(p, wgc), anti_windup_gain=_aw(p)
+    )
+    return _compile_pid(p, plant, ctx, design, design.gains, red)
+
+
+@designer("pid-polynomial")
+def _design_pid_polynomial(
+    p: PidPolynomialSpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    if p.poles is not None:
+        poles = np.array(p.poles)
+    elif p.structure == "pd":
+        poles = _pd_poles(ctx.prototype, plant.reduced())
+    else:
+        poles = pid_polynomial_poles(ctx.prototype, p.real_pole_factor)
+    return _design_pid_poles(p, plant, ctx, p.structure, poles)
+
+
+@designer("pd-gravity")
+def _design_pd_gravity(
+    p: PdGravitySpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    poles = np.array(p.poles) if p.poles is not None else _pd_poles(ctx.prototype, plant.reduced())
+    return _design_pid_poles(p, plant, ctx, "pd", poles)
+
+
+# ----------------------------------------------------------------------------- servo
+def _compile_servo(
+    p: ServoSpecBase, plant: LinearPlant, ctx: DesignContext, design: ServoDesign
+) -> DesignedController:
+    red = plant.reduced()
+    proto = ctx.prototype
+    bw = p.observer_bandwidth_rad_s or p.observer_bandwidth_factor * proto.natural_frequency_rad_s
+    obs = luenberger_observer(red, observer_poles(bw)) if p.observer == "luenberger" else None
+    der = derivative_estimator(bw, order=p.derivative_order) if p.observer == "derivative" else None
+    aw_rate = (p.anti_windup_rate_rad_s or proto.decay_rate_rad_s) if p.anti_windup else 0.0
+    ctrl = servo_controller(
+        p.name,
+        design,
+        plant,
+        velocity_source=p.observer,
+        observer=obs,
+        derivative=der,
+        anti_windup_rate_rad_s=aw_rate,
+        **ctx.compile_kwargs(p),
+    )
+    return _result(p, ctx, ctrl, design, red, plant)
+
+
+def _exosystem(p: ServoSpecBase, plant: LinearPlant) -> tuple[Any, int]:
+    """The exosystem of the spec and ``q + n``, the order of the error-space model (eq. 3.51)."""
+    exo = exosystem_from_name(
+        p.exosystem, frequency_rad_s=p.exosystem_frequency_rad_s, order=p.exosystem_order
+    )
+    return exo, exo.order + plant.reduced().n_states
+
+
+def _design_servo_poles(
+    p: ServoSpecBase,
+    plant: LinearPlant,
+    ctx: DesignContext,
+    exo: Any,
+    poles: NDArray[np.complex128],
+) -> DesignedController:
+    n_z = exo.order + plant.reduced().n_states
+    if len(poles) != n_z:
+        raise ConfigError(
+            f"{ctx.where}.poles must hold q + n = {n_z} poles for exosystem {exo.name!r}, got {len(poles)}"
+        )
+    return _compile_servo(p, plant, ctx, design_servo_poles(plant.reduced(), exo, poles))
+
+
+@designer("servo-poles-thesis")
+def _design_servo_poles_thesis(
+    p: ServoPolesThesisSpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    exo, _ = _exosystem(p, plant)
+    return _design_servo_poles(p, plant, ctx, exo, THESIS_EIGENVALUES)
+
+
+@designer("servo-poles-spec")
+def _design_servo_poles_spec(
+    p: ServoPolesSpecSpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    exo, n_z = _exosystem(p, plant)
+    poles = poles_from_specs(
+        ctx.prototype, n_z, real_pole_factor=p.real_pole_factor, real_pole_spread=p.real_pole_spread
+    )
+    return _design_servo_poles(p, plant, ctx, exo, poles)
+
+
+@designer("servo-poles-polynomial")
+def _design_servo_poles_polynomial(
+    p: ServoPolesPolynomialSpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    exo, n_z = _exosystem(p, plant)
+    w0 = p.characteristic_frequency_rad_s or ctx.prototype.natural_frequency_rad_s
+    return _design_servo_poles(p, plant, ctx, exo, standard_polynomial_poles(p.polynomial, n_z, w0))
+
+
+@designer("servo-poles-explicit")
+def _design_servo_poles_explicit(
+    p: ServoPolesExplicitSpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    exo, _ = _exosystem(p, plant)
+    return _design_servo_poles(p, plant, ctx, exo, np.array(p.poles))
+
+
+def _design_servo_lqr(
+    p: ServoSpecBase, plant: LinearPlant, ctx: DesignContext, exo: Any, weights: LqrWeights
+) -> DesignedController:
+    return _compile_servo(p, plant, ctx, design_servo_lqr(plant.reduced(), exo, weights))
+
+
+@designer("servo-lqr-thesis")
+def _design_servo_lqr_thesis(
+    p: ServoLqrThesisSpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    exo, n_z = _exosystem(p, plant)
+    if n_z != THESIS_LQR.Q.shape[0]:
+        raise ConfigError(
+            f"{ctx.where}.exosystem must give a 5-state servo for the thesis weights, got {n_z} states"
+        )
+    return _design_servo_lqr(p, plant, ctx, exo, THESIS_LQR)
+
+
+def _default_bryson_deviations(
+    p: ServoLqrBrysonSpec, proto: SecondOrderSpec, n_z: int
+) -> NDArray[np.float64]:
+    """``e_max * w_n^i`` for ``z_i``: an error derivative of order i at the loop's bandwidth
+    is about ``w_n^i`` times the error; xi (eq. 3.48) has the order q (theta) and q + 1 (omega)."""
+    wn = proto.natural_frequency_rad_s
+    return p.max_error_rad * wn ** np.arange(n_z, dtype=float)
+
+
+@designer("servo-lqr-bryson")
+def _design_servo_lqr_bryson(
+    p: ServoLqrBrysonSpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    exo, n_z = _exosystem(p, plant)
+    if p.max_deviations is None:
+        dev = _default_bryson_deviations(p, ctx.prototype, n_z)
+    else:
+        dev = np.array(p.max_deviations, dtype=float)
+    if len(dev) != n_z:
+        raise ConfigError(
+            f"{ctx.where}.max_deviations must hold q + n = {n_z} values, got {len(dev)}"
+        )
+    return _design_servo_lqr(p, plant, ctx, exo, bryson_weights(dev, p.max_input_v or ctx.u_max_v))
+
+
+@designer("servo-lqr-explicit")
+def _design_servo_lqr_explicit(
+    p: ServoLqrExplicitSpec, plant: LinearPlant, ctx: DesignContext
+) -> DesignedController:
+    exo, n_z = _exosystem(p, plant)
+    q = np.array(p.q, dtype=float)
+    if q.shape != (n_z, n_z):
+        raise ConfigError(f"{ctx.where}.q must be {n_z} x {n_z} (q + n), got {q.shape}")
+    try:
+        weights = LqrWeights(q, p.r)
+    except ConfigError as err:
+        raise ConfigError(f"{ctx.where}.q is invalid: {err}") from err
+    return _design_servo_lqr(p, plant, ctx, exo, weights)
+
+
+def design_all(
+    scenario: Scenario, model: DeviceModel | None = None, names: Sequence[str] | None = None
+) -> list[DesignedController]:
+    """Design the scenario's controllers (optionally only ``names``) on its linearised plant.
 
     Parameters
     ----------
-    spec : Mapping
-        The table (see :data:`METHOD_KEYS` for keys and defaults).
-    plant : LinearPlant
-        The linearised plant; the design uses ``plant.reduced()`` (two states), the
-        feed-forward uses the plant as given (driver lag included).
-    dt_s : float
-        Controller sample period [s].
-    u_max_v : float
-        Saturation [V] (the supply, 12 V).
-    where : str
-        Prefix of error messages, e.g. ``"controllers[2]"``.
+    scenario : Scenario
+        Its ``[[controllers]]`` (typed specs, ``[specs]`` already filled in by the
+        schema) at ``simulation.controller_rate_hz``.
+    model : DeviceModel, optional
+        The nominal model (default: the scenario's).
+    names : sequence of str, optional
+        Only these controllers, in the scenario's order.
 
     Raises
     ------
     ConfigError
-        Bad or unknown keys.
+        No controllers, or a name the scenario does not define.
     DesignError
-        The design is impossible as specified.
+        A specification that cannot be met.
     """
-    p = validate_controller_spec(spec, where)
-    specs = Specs(p["settling_time_s"], p["overshoot"])
-    proto = specs.second_order()
-    red = plant.reduced()
-    method = p["method"]
-    ff = Feedforward(
-        model_inversion=p["feedforward"],
-        gravity_compensation=p["gravity_compensation"],
-        include_load_stiffness=p["feedforward_load_stiffness"],
-    )
-    common = dict(dt_s=dt_s, u_max_v=u_max_v, feedforward=ff, discretization=p["discretization"])
-    design: Any
-    if method in ("pid-thesis", "pid-frequency", "pid-polynomial", "pd-gravity"):
-        if method == "pid-thesis":
-            wgc = proto.crossover_thesis_rad_s
-            design = THESIS_PID.with_filter(_pid_filter(p, wgc))
-            design = PidGains(design.kp, design.ki, design.kd, design.derivative_filter, _aw(p))
-            gains = design
-        elif method == "pid-frequency":
-            wgc = p["crossover_rad_s"] or proto.crossover(p["crossover"])
-            pm = math.radians(p["phase_margin_deg"]) if p["phase_margin_deg"] is not None else proto.phase_margin_rad
-            design = design_pid_frequency(
-                red, wgc, pm, alpha=p["alpha"], structure=p["structure"], derivative_filter=_pid_filter(p, wgc),
-                include_filter_phase=p["include_filter_phase"], anti_windup_gain=_aw(p),
+    from cadel.model.plant import DeviceModel
+
+    model = DeviceModel.from_scenario(scenario) if model is None else model
+    specs = list(scenario.controllers)
+    if not specs:
+        raise ConfigError("the scenario lists no [[controllers]] to design")
+    if names:
+        known = [s.name for s in specs]
+        missing = [n for n in names if n not in known]
+        if missing:
+            raise ConfigError(
+                f"--controllers names {missing} that the scenario does not define; it has {known}"
             )
-            gains = design.gains
-        else:
-            wgc = proto.natural_frequency_rad_s
-            structure = "pd" if method == "pd-gravity" else p["structure"]
-            poles = p["poles"]
-            if poles is None and structure == "pd":
-                poles = _pd_poles(proto, red)
-            elif poles is None:
-                poles = pid_polynomial_poles(proto, p["real_pole_factor"])
-            want = 2 if structure == "pd" else 3
-            if len(poles) != want:
-                raise ConfigError(f"{where}.poles must hold {want} poles for a {structure.upper()}, got {len(poles)}")
-            design = design_pid_polynomial(red, poles, derivative_filter=_pid_filter(p, wgc), anti_windup_gain=_aw(p))
-            gains = design.gains
-        ctrl = pid_controller(p["name"], gains, plant, derivative_on=p["derivative_on"], **common)
-    else:
-        exo = exosystem_from_name(p["exosystem"], frequency_rad_s=p["exosystem_frequency_rad_s"], order=p["exosystem_order"])
-        n_z = exo.order + red.n_states
-        if method.startswith("servo-poles"):
-            if method == "servo-poles-thesis":
-                poles = THESIS_EIGENVALUES
-            elif method == "servo-poles-spec":
-                poles = poles_from_specs(proto, n_z, real_pole_factor=p["real_pole_factor"],
-                                         real_pole_spread=p["real_pole_spread"])
-            elif method == "servo-poles-polynomial":
-                w0 = p["characteristic_frequency_rad_s"] or proto.natural_frequency_rad_s
-                poles = standard_polynomial_poles(p["polynomial"], n_z, w0)
-            else:
-                poles = p["poles"]
-            if len(poles) != n_z:
-                raise ConfigError(f"{where}.poles must hold q + n = {n_z} poles for exosystem {exo.name!r}, got {len(poles)}")
-            design = design_servo_poles(red, exo, poles)
-        else:
-            if method == "servo-lqr-thesis":
-                weights = THESIS_LQR
-                if n_z != weights.Q.shape[0]:
-                    raise ConfigError(
-                        f"{where}.exosystem must give a 5-state servo for the thesis weights, got {n_z} states")
-            elif method == "servo-lqr-bryson":
-                dev = p["max_deviations"]
-                if dev is None:
-                    dev = _default_bryson_deviations(p, proto, n_z)
-                if len(dev) != n_z:
-                    raise ConfigError(f"{where}.max_deviations must hold q + n = {n_z} values, got {len(dev)}")
-                weights = bryson_weights(dev, p["max_input_v"] or u_max_v)
-            else:
-                q = p["q"]
-                if q.shape != (n_z, n_z):
-                    raise ConfigError(f"{where}.q must be {n_z} x {n_z} (q + n), got {q.shape}")
-                try:
-                    weights = LqrWeights(q, p["r"])
-                except ConfigError as err:
-                    raise ConfigError(f"{where}.q is invalid: {err}") from err
-            design = design_servo_lqr(red, exo, weights)
-        bw = p["observer_bandwidth_rad_s"] or p["observer_bandwidth_factor"] * proto.natural_frequency_rad_s
-        obs = luenberger_observer(red, observer_poles(bw)) if p["observer"] == "luenberger" else None
-        der = derivative_estimator(bw, order=p["derivative_order"]) if p["observer"] == "derivative" else None
-        aw_rate = 0.0
-        if p["anti_windup"]:
-            aw_rate = p["anti_windup_rate_rad_s"] or proto.decay_rate_rad_s
-        ctrl = servo_controller(
-            p["name"], design, plant, velocity_source=p["observer"], observer=obs, derivative=der,
-            anti_windup_rate_rad_s=aw_rate, **common,
+        specs = [s for s in specs if s.name in names]
+    dt = 1.0 / scenario.simulation.controller_rate_hz
+    plant = model.linearise()
+    return [
+        design_controller(
+            spec,
+            plant,
+            dt_s=dt,
+            u_max_v=model.supply_voltage_v,
+            where=f"controllers[{scenario.controllers.index(spec)}]",
         )
-    return DesignedController(
-        name=p["name"], method=method, controller=ctrl, design=design, spec=spec, params=p, specs=specs,
-        prototype=proto, design_plant=red, plant=plant, feedforward=ff,
-    )
+        for spec in specs
+    ]

@@ -60,7 +60,9 @@ class DerivativeFilter:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.cutoff_rad_s) and self.cutoff_rad_s > 0):
-            raise ConfigError(f"derivative filter cutoff_rad_s must be > 0, got {self.cutoff_rad_s!r}")
+            raise ConfigError(
+                f"derivative filter cutoff_rad_s must be > 0, got {self.cutoff_rad_s!r}"
+            )
         if not (math.isfinite(self.damping) and self.damping > 0):
             raise ConfigError(f"derivative filter damping must be > 0, got {self.damping!r}")
 
@@ -266,7 +268,9 @@ def design_pid_frequency(
     w = crossover_rad_s
     p = frequency_response(plant, w)
     if abs(p) == 0:
-        raise DesignError(f"plant gain is zero at the crossover {w:.6g} rad/s; no controller can cross there")
+        raise DesignError(
+            f"plant gain is zero at the crossover {w:.6g} rad/s; no controller can cross there"
+        )
     dk = 1.0 / abs(p)
     # thesis eq. 3.12 with Delta phi = -pi + phi_m - angle P (errata 9)
     dphi = _wrap(-math.pi + phase_margin_rad - float(np.angle(p)))
@@ -301,7 +305,9 @@ def design_pid_frequency(
         # 1 + T_d (a + j b) has phase Delta phi: T_d (b - a tan) = tan
         den = b - a * t
         if den <= 0:
-            raise DesignError(f"the filtered PD cannot add {dphi_deg:.1f} deg at {w:.4g} rad/s; raise the filter cutoff")
+            raise DesignError(
+                f"the filtered PD cannot add {dphi_deg:.1f} deg at {w:.4g} rad/s; raise the filter cutoff"
+            )
         td = t / den
         c = 1.0 + td * jwf
         kp = dk / abs(c)
@@ -315,7 +321,9 @@ def design_pid_frequency(
         # T_d = (tan + sqrt(tan^2 + 4/alpha)) / (2 w) as in errata 10.
         qa = b - a * t
         if qa <= 0:
-            raise DesignError(f"the filtered PID cannot add {dphi_deg:.1f} deg at {w:.4g} rad/s; raise the filter cutoff")
+            raise DesignError(
+                f"the filtered PID cannot add {dphi_deg:.1f} deg at {w:.4g} rad/s; raise the filter cutoff"
+            )
         td = (t + math.sqrt(t * t + 4.0 * qa / (w * alpha))) / (2.0 * qa)
         ti = alpha * td
         c = 1.0 - 1j / (w * ti) + td * jwf
@@ -327,7 +335,9 @@ def design_pid_frequency(
         raise DesignError(
             f"the {structure.upper()} has no positive solution adding {dphi_deg:.1f} deg at {w:.4g} rad/s"
         )
-    gains = PidGains(kp=kp, ki=ki, kd=kd, derivative_filter=derivative_filter, anti_windup_gain=anti_windup_gain)
+    gains = PidGains(
+        kp=kp, ki=ki, kd=kd, derivative_filter=derivative_filter, anti_windup_gain=anti_windup_gain
+    )
     return PidFrequencyDesign(
         gains=gains,
         crossover_rad_s=w,
@@ -357,7 +367,9 @@ class PidPolynomialDesign:
     characteristic_polynomial: NDArray[np.float64]
 
 
-def pid_polynomial_poles(spec: SecondOrderSpec, real_pole_factor: float = 5.0) -> NDArray[np.complex128]:
+def pid_polynomial_poles(
+    spec: SecondOrderSpec, real_pole_factor: float = 5.0
+) -> NDArray[np.complex128]:
     """Dominant pair of eq. 3.56 plus a real pole at ``-real_pole_factor * delta * w_n``.
 
     Parameters
@@ -422,5 +434,7 @@ def design_pid_polynomial(
                 f"polynomial matching gives {name} = {val:.4g} < 0 for poles {np.round(p, 4).tolist()}; "
                 f"the pole sum must exceed the plant's 1/T_m = {a1:.4g} rad/s (move the real pole further left)"
             )
-    gains = PidGains(kp=kp, ki=ki, kd=kd, derivative_filter=derivative_filter, anti_windup_gain=anti_windup_gain)
+    gains = PidGains(
+        kp=kp, ki=ki, kd=kd, derivative_filter=derivative_filter, anti_windup_gain=anti_windup_gain
+    )
     return PidPolynomialDesign(gains=gains, poles=p, characteristic_polynomial=coeffs)

@@ -40,7 +40,11 @@ def explicit_poles(poles: ArrayLike, order: int | None = None) -> NDArray[np.com
 
 
 def poles_from_specs(
-    spec: SecondOrderSpec, order: int, *, real_pole_factor: float = 3.0, real_pole_spread: float = 0.2
+    spec: SecondOrderSpec,
+    order: int,
+    *,
+    real_pole_factor: float = 3.0,
+    real_pole_spread: float = 0.2,
 ) -> NDArray[np.complex128]:
     """Dominant pair of eq. 3.56 plus ``order - 2`` faster real poles.
 
@@ -67,13 +71,17 @@ def poles_from_specs(
     if not (math.isfinite(real_pole_factor) and real_pole_factor > 0):
         raise ConfigError(f"real_pole_factor must be a finite number > 0, got {real_pole_factor!r}")
     if not (math.isfinite(real_pole_spread) and real_pole_spread >= 0):
-        raise ConfigError(f"real_pole_spread must be a finite number >= 0, got {real_pole_spread!r}")
+        raise ConfigError(
+            f"real_pole_spread must be a finite number >= 0, got {real_pole_spread!r}"
+        )
     base = real_pole_factor * spec.decay_rate_rad_s
     real = [-base * (1.0 + k * real_pole_spread) + 0j for k in range(order - 2)]
     return np.concatenate([spec.dominant_poles, np.array(real, dtype=complex)])
 
 
-def standard_polynomial_poles(kind: str, order: int, frequency_rad_s: float) -> NDArray[np.complex128]:
+def standard_polynomial_poles(
+    kind: str, order: int, frequency_rad_s: float
+) -> NDArray[np.complex128]:
     """Roots of a standard polynomial of degree ``order`` scaled by ``frequency_rad_s``.
 
     ``"binomial"`` (Newton): ``(s + w_0)^order``, a repeated root (``place`` refuses it;
@@ -90,7 +98,9 @@ def standard_polynomial_poles(kind: str, order: int, frequency_rad_s: float) -> 
     if not (isinstance(order, int) and order >= 1):
         raise ConfigError(f"order must be an integer >= 1, got {order!r}")
     if not (math.isfinite(frequency_rad_s) and frequency_rad_s > 0):
-        raise ConfigError(f"characteristic_frequency_rad_s must be a finite number > 0, got {frequency_rad_s!r}")
+        raise ConfigError(
+            f"characteristic_frequency_rad_s must be a finite number > 0, got {frequency_rad_s!r}"
+        )
     w = float(frequency_rad_s)
     if kind == "binomial":
         return np.full(order, -w, dtype=complex)

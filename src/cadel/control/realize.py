@@ -50,8 +50,17 @@ def _assemble(
     B = B0 + Bu @ D
     L = Bu + L_aw
     return LinearController(
-        name, A, B, C, D, L, dt_s=dt_s, u_max_v=u_max_v, uses_velocity=uses_velocity,
-        discretization=discretization, state_names=state_names,
+        name,
+        A,
+        B,
+        C,
+        D,
+        L,
+        dt_s=dt_s,
+        u_max_v=u_max_v,
+        uses_velocity=uses_velocity,
+        discretization=discretization,
+        state_names=state_names,
     )
 
 
@@ -123,9 +132,18 @@ def pid_controller(
         i += k
     B0 = np.vstack(blocks_b) if blocks_b else np.zeros((0, N_W))
     return _assemble(
-        name, A0, B0, np.zeros((nc, 1)), np.array(c_parts).reshape(1, nc), D.reshape(1, N_W),
-        np.array(l_parts).reshape(nc, 1), dt_s=dt_s, u_max_v=u_max_v, uses_velocity=uses_velocity,
-        discretization=discretization, state_names=tuple(names),
+        name,
+        A0,
+        B0,
+        np.zeros((nc, 1)),
+        np.array(c_parts).reshape(1, nc),
+        D.reshape(1, N_W),
+        np.array(l_parts).reshape(nc, 1),
+        dt_s=dt_s,
+        u_max_v=u_max_v,
+        uses_velocity=uses_velocity,
+        discretization=discretization,
+        state_names=tuple(names),
     )
 
 
@@ -142,11 +160,15 @@ def servo_anti_windup_gain(design: ServoDesign, rate_rad_s: float) -> NDArray[np
     if rate_rad_s == 0:
         return np.zeros((q, 1))
     if not (math.isfinite(rate_rad_s) and rate_rad_s > 0):
-        raise ConfigError(f"anti_windup_rate_rad_s must be a finite number >= 0, got {rate_rad_s!r}")
+        raise ConfigError(
+            f"anti_windup_rate_rad_s must be a finite number >= 0, got {rate_rad_s!r}"
+        )
     try:
         return acker(im.A.T, im.C.T, np.full(q, -rate_rad_s)).T
     except DesignError as err:
-        raise DesignError("the internal model is not observable from its output (an error gain k_0 is 0); cannot add anti-windup") from err
+        raise DesignError(
+            "the internal model is not observable from its output (an error gain k_0 is 0); cannot add anti-windup"
+        ) from err
 
 
 def servo_controller(
@@ -183,7 +205,9 @@ def servo_controller(
     """
     dplant = design.error_space.plant
     if dplant.state_names != ("theta", "omega"):
-        raise ConfigError(f"servo_controller needs a (theta, omega) design plant, got {dplant.state_names}")
+        raise ConfigError(
+            f"servo_controller needs a (theta, omega) design plant, got {dplant.state_names}"
+        )
     im = design.internal_model
     q = im.A.shape[0]
     kx = design.K_xi[0]
@@ -201,11 +225,14 @@ def servo_controller(
     if velocity_source == "measured":
         D = D - kx[0] * _row(theta_meas=1.0) - kx[1] * _row(omega_meas=1.0)
         uses_velocity = True
-        extra_a = None
     elif velocity_source == "derivative":
         if derivative is None:
             raise ConfigError("velocity_source 'derivative' needs a DerivativeEstimator")
-        D = D - kx[0] * _row(theta_meas=1.0) - kx[1] * float(derivative.D[0, 0]) * _row(theta_meas=1.0)
+        D = (
+            D
+            - kx[0] * _row(theta_meas=1.0)
+            - kx[1] * float(derivative.D[0, 0]) * _row(theta_meas=1.0)
+        )
         k = derivative.A.shape[0]
         a_blocks.append(derivative.A)
         b_rows.append(derivative.B @ _row(theta_meas=1.0).reshape(1, N_W))
@@ -218,13 +245,20 @@ def servo_controller(
             raise ConfigError("velocity_source 'luenberger' needs a LuenbergerObserver")
         ob = observer
         a_blocks.append(ob.A - ob.G @ ob.C)
-        b_rows.append(ob.G @ _row(theta_meas=1.0).reshape(1, N_W) + ob.E @ _row(load_torque_ref=1.0).reshape(1, N_W))
+        # the disturbance input is the part of the load torque the observer's A lacks
+        # (its A already holds the arm's inertia, damping and gravity slope)
+        b_rows.append(
+            ob.G @ _row(theta_meas=1.0).reshape(1, N_W)
+            + ob.E @ ob.disturbance_row().reshape(1, N_W)
+        )
         bu_rows.append(ob.B)
         c_parts.append(-kx)
         l_parts.append(np.zeros((2, 1)))
         names += ["theta_hat", "omega_hat"]
     else:
-        raise ConfigError(f"velocity_source must be 'measured', 'luenberger' or 'derivative', got {velocity_source!r}")
+        raise ConfigError(
+            f"velocity_source must be 'measured', 'luenberger' or 'derivative', got {velocity_source!r}"
+        )
     nc = sum(a.shape[0] for a in a_blocks)
     A0 = np.zeros((nc, nc))
     i = 0
@@ -237,6 +271,16 @@ def servo_controller(
     C = np.concatenate(c_parts).reshape(1, nc)
     L_aw = np.vstack(l_parts)
     return _assemble(
-        name, A0, B0, Bu, C, D.reshape(1, N_W), L_aw, dt_s=dt_s, u_max_v=u_max_v,
-        uses_velocity=uses_velocity, discretization=discretization, state_names=tuple(names),
+        name,
+        A0,
+        B0,
+        Bu,
+        C,
+        D.reshape(1, N_W),
+        L_aw,
+        dt_s=dt_s,
+        u_max_v=u_max_v,
+        uses_velocity=uses_velocity,
+        discretization=discretization,
+        state_names=tuple(names),
     )

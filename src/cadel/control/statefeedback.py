@@ -15,7 +15,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from cadel.control._linalg import as_matrix, as_poles
-from cadel.control.servo import (
+from cadel.control.error_space import (
     ErrorSpaceSystem,
     Exosystem,
     InternalModel,
@@ -100,13 +100,17 @@ def acker(A: ArrayLike, B: ArrayLike, poles: ArrayLike) -> NDArray[np.float64]:
         phi = phi @ A + c * np.eye(n)
     R = np.hstack([np.linalg.matrix_power(A, i) @ B for i in range(n)])
     if np.linalg.matrix_rank(R) < n:
-        raise DesignError("the system (A, B) is not reachable: its reachability matrix is rank deficient")
+        raise DesignError(
+            "the system (A, B) is not reachable: its reachability matrix is rank deficient"
+        )
     e = np.zeros((1, n))
     e[0, -1] = 1.0
     return np.linalg.solve(R.T, e.T).T @ phi
 
 
-def _match(achieved: NDArray[np.complex128], requested: NDArray[np.complex128]) -> NDArray[np.complex128]:
+def _match(
+    achieved: NDArray[np.complex128], requested: NDArray[np.complex128]
+) -> NDArray[np.complex128]:
     """``achieved`` reordered to pair with ``requested`` greedily by distance."""
     left = list(achieved)
     out = []
@@ -116,7 +120,9 @@ def _match(achieved: NDArray[np.complex128], requested: NDArray[np.complex128]) 
     return np.array(out, dtype=complex)
 
 
-def place_poles(A: ArrayLike, B: ArrayLike, poles: ArrayLike, *, rtol: float = CROSS_CHECK_RTOL) -> PolePlacement:
+def place_poles(
+    A: ArrayLike, B: ArrayLike, poles: ArrayLike, *, rtol: float = CROSS_CHECK_RTOL
+) -> PolePlacement:
     """Place the eigenvalues of ``A - B K`` by Ackermann, cross-checked with ``control.place``.
 
     ``place`` (Tits-Yang) refuses poles repeated more often than the input count, so
@@ -147,7 +153,7 @@ def place_poles(A: ArrayLike, B: ArrayLike, poles: ArrayLike, *, rtol: float = C
             k_place = None
     k = k_ack
     if k_place is not None:
-        rel = float(np.linalg.norm(k_ack - k_place) / max(np.linalg.norm(k_place), 1e-300))
+        rel = float(np.linalg.norm(k_ack - k_place)) / max(float(np.linalg.norm(k_place)), 1e-300)
         if rel > rtol:
             warnings.warn(
                 f"ackermann and place gains differ by {rel:.3g} (relative) > {rtol:g}; using place's",
@@ -155,7 +161,7 @@ def place_poles(A: ArrayLike, B: ArrayLike, poles: ArrayLike, *, rtol: float = C
                 stacklevel=2,
             )
         k = k_place
-    achieved = _match(np.linalg.eigvals(A - B @ k), p)
+    achieved = _match(np.linalg.eigvals(A - B @ k).astype(np.complex128), p)
     # compare characteristic polynomials (eigenvalues of a repeated root are
     # ill-conditioned: a 1e-16 perturbation moves a 5-fold root by ~1e-3)
     w0 = float(np.exp(np.mean(np.log(np.maximum(np.abs(p), 1e-300)))))
@@ -164,9 +170,17 @@ def place_poles(A: ArrayLike, B: ArrayLike, poles: ArrayLike, *, rtol: float = C
     c_got = np.real(np.poly(A - B @ k)) / scale
     err = float(np.max(np.abs(c_got - c_req)) / np.max(np.abs(c_req)))
     if err > 1e3 * rtol:
-        raise DesignError(f"the placed poles miss the requested ones by {err:.3g} (relative); the pole set is ill-conditioned")
-    return PolePlacement(K=k, K_acker=k_ack, K_place=k_place, requested_poles=p, achieved_poles=achieved,
-                         relative_disagreement=rel)
+        raise DesignError(
+            f"the placed poles miss the requested ones by {err:.3g} (relative); the pole set is ill-conditioned"
+        )
+    return PolePlacement(
+        K=k,
+        K_acker=k_ack,
+        K_place=k_place,
+        requested_poles=p,
+        achieved_poles=achieved,
+        relative_disagreement=rel,
+    )
 
 
 @dataclass(frozen=True)
@@ -192,7 +206,9 @@ class LqrWeights:
             raise ConfigError("lqr Q must be symmetric")
         ev = np.linalg.eigvalsh(q)
         if ev.min() < -1e-12 * max(1.0, ev.max()):
-            raise ConfigError(f"lqr Q must be positive semi-definite, got smallest eigenvalue {ev.min():.6g}")
+            raise ConfigError(
+                f"lqr Q must be positive semi-definite, got smallest eigenvalue {ev.min():.6g}"
+            )
         r = self.R
         if not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
             raise ConfigError(f"lqr R must be a finite number > 0, got {r!r}")
@@ -232,10 +248,12 @@ def _sqrt_psd(Q: NDArray[np.float64]) -> NDArray[np.float64]:
     return (v * np.sqrt(np.clip(w, 0.0, None))) @ v.T
 
 
-def _pbh_fails(A: NDArray[np.float64], B: NDArray[np.float64], only_unstable: bool) -> list[complex]:
+def _pbh_fails(
+    A: NDArray[np.float64], B: NDArray[np.float64], only_unstable: bool
+) -> list[complex]:
     n = A.shape[0]
     out = []
-    scale = max(1.0, np.linalg.norm(A, 2), np.linalg.norm(B, 2))
+    scale = max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)))
     for lam in np.linalg.eigvals(A):
         if only_unstable and lam.real < 0:
             continue
@@ -262,7 +280,9 @@ def design_lqr(A: ArrayLike, B: ArrayLike, weights: LqrWeights) -> LqrDesign:
     R = np.array([[weights.R]])
     bad = _pbh_fails(A, B, only_unstable=True)
     if bad:
-        raise DesignError(f"(A, B) is not stabilisable: the mode at s = {bad[0]:.6g} is unstable and unreachable")
+        raise DesignError(
+            f"(A, B) is not stabilisable: the mode at s = {bad[0]:.6g} is unstable and unreachable"
+        )
     bad = _pbh_fails(A.T, _sqrt_psd(Q).T, only_unstable=True)
     if bad:
         raise DesignError(
@@ -273,8 +293,13 @@ def design_lqr(A: ArrayLike, B: ArrayLike, weights: LqrWeights) -> LqrDesign:
     K = np.linalg.solve(R, B.T @ P)
     atp = A.T @ P + P @ A
     res = atp - P @ B @ np.linalg.solve(R, B.T @ P) + Q
-    scale = max(np.linalg.norm(Q), np.linalg.norm(atp), 1.0)
-    return LqrDesign(K=K, P=P, poles=np.linalg.eigvals(A - B @ K), riccati_residual=float(np.linalg.norm(res) / scale))
+    scale = max(float(np.linalg.norm(Q)), float(np.linalg.norm(atp)), 1.0)
+    return LqrDesign(
+        K=K,
+        P=P,
+        poles=np.linalg.eigvals(A - B @ K).astype(np.complex128),
+        riccati_residual=float(np.linalg.norm(res) / scale),
+    )
 
 
 def bryson_weights(max_deviations: ArrayLike, max_input_v: float) -> LqrWeights:
@@ -335,7 +360,9 @@ class ServoDesign:
         return self.error_space.exosystem
 
 
-def _servo(es: ErrorSpaceSystem, K_z: NDArray[np.float64], method: str, **extra: object) -> ServoDesign:
+def _servo(
+    es: ErrorSpaceSystem, K_z: NDArray[np.float64], method: str, **extra: object
+) -> ServoDesign:
     q = es.exosystem.order
     k = K_z[0, :q].copy()
     return ServoDesign(
@@ -344,7 +371,7 @@ def _servo(es: ErrorSpaceSystem, K_z: NDArray[np.float64], method: str, **extra:
         k=k,
         K_xi=K_z[:, q:].copy(),
         internal_model=internal_model(es.exosystem, k),
-        poles=np.linalg.eigvals(es.A - es.B @ K_z),
+        poles=np.linalg.eigvals(es.A - es.B @ K_z).astype(np.complex128),
         method=method,
         **extra,  # type: ignore[arg-type]
     )

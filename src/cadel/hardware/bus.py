@@ -35,6 +35,10 @@ dies the servos stop by themselves.
 A plain name (``/dev/ttyUSB0``, ``/dev/pts/N``) opens that port; the USB latency timer
 of an FTDI adapter is read from ``/sys/bus/usb-serial/devices/<tty>/latency_timer``
 and a warning with the fix is returned when it exceeds 1 ms.
+
+Long module: one class, the dynamixel-sdk adapter; its parts (opening and configuring the
+servos, the one-transaction feedback, the turn tracking of the calibrated frame, the
+verified stop) share the port, the groups and the frame state, and are tested together.
 """
 
 from __future__ import annotations
@@ -43,18 +47,27 @@ import contextlib
 import math
 import os
 import termios
-import time
 from collections.abc import Callable, Iterator
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from cadel import units
+from cadel.clock import Clock, WallClock
 from cadel.errors import BusError, ConfigError, PortLostError
 from cadel.hardware import xl430
-from cadel.hardware.device import Command, DeviceInfo, DeviceSetup, DeviceState, StopReport
+from cadel.hardware.device import (
+    Command,
+    DeviceInfo,
+    DeviceSetup,
+    DeviceState,
+    PositionCommand,
+    ProfileCommand,
+    PwmCommand,
+    StopReport,
+)
 from cadel.hardware.xl430 import DriveModeBit, OperatingMode
 
 #: Items of the feedback block, in the order they are mapped into Indirect Data.
@@ -89,6 +102,41 @@ STOP_WATCH_S = 0.1
 #: Present PWM above which a servo that confirmed torque-off is still driven [duty]
 #: (2 counts: an XL430 with the torque off outputs 0).
 STOP_MAX_DUTY = 2.0 / 885.0
+
+
+_PORT_CLASS: type | None = None
+
+
+def _port_handler_class() -> type:
+    """``dynamixel_sdk.PortHandler`` that counts the bytes it writes and may carry its own
+    latency timer (built on first use: the SDK is imported lazily)."""
+    global _PORT_CLASS
+    if _PORT_CLASS is None:
+        from dynamixel_sdk import port_handler as ph
+
+        class CountingPortHandler(ph.PortHandler):
+            def __init__(self, port_name: str, latency_timer_ms: float | None = None) -> None:
+                super().__init__(port_name)
+                self.bytes_written = 0
+                self.latency_timer_ms = latency_timer_ms
+
+            def writePort(self, packet: Any) -> int:
+                n = super().writePort(packet)
+                self.bytes_written += int(n or 0)
+                return n
+
+            def setPacketTimeout(self, packet_length: int) -> None:
+                if self.latency_timer_ms is None:
+                    super().setPacketTimeout(packet_length)
+                    return
+                # the SDK's formula (port_handler.setPacketTimeout) with this port's timer
+                self.packet_start_time = self.getCurrentTime()
+                self.packet_timeout = (
+                    self.tx_time_per_byte * packet_length + self.latency_timer_ms * 2.0 + 2.0
+                )
+
+        _PORT_CLASS = CountingPortHandler
+    return _PORT_CLASS
 
 
 def _feedback_layout() -> tuple[dict[str, tuple[int, int]], int]:
@@ -145,12 +193,25 @@ class DynamixelBus:
         Device path, e.g. ``/dev/ttyUSB0`` or an emulator's ``/dev/pts/N``.
     baud : int
         Baud rate [bit/s] the servos are set to (the SDK's default is 1 M).
-    sleep : callable, optional
-        ``sleep(seconds)`` used while the stop watches the shafts (default
-        ``time.sleep``; the session passes its clock's).
+    clock : cadel.clock.Clock, optional
+        The bus's time (the stop's watch of the shafts sleeps on it): default the wall
+        clock; a :class:`~cadel.hardware.emulator.LockstepClock` for an emulator in
+        lock-step mode (the bus attaches its count of written bytes to it on open).
+    latency_timer_ms : float, optional
+        The SDK's ``LATENCY_TIMER`` for this port only (packet timeout ``2 x`` it
+        ``+ 2 ms`` + wire time) [ms]; default: the SDK's module value (16 ms).  An
+        emulator in this process needs more on a loaded machine (its thread competes
+        for the interpreter lock with the SDK's busy wait).
     """
 
-    def __init__(self, port: str, baud: int = 1_000_000, sleep: Callable[[float], None] | None = None) -> None:
+    def __init__(
+        self,
+        port: str,
+        baud: int = 1_000_000,
+        *,
+        clock: Clock | None = None,
+        latency_timer_ms: float | None = None,
+    ) -> None:
         self.port_name = str(port)
         self.baud = int(baud)
         self.n_motors = 0
@@ -170,10 +231,19 @@ class DynamixelBus:
         #: Failures of the re-basing hooks (the session reports them).
         self.hook_problems: list[str] = []
         self._prev_torque: list[bool] | None = None
-        self._sleep = sleep or time.sleep
-        self._port = None
-        self._ph = None
-        self._gsr = None
+        self.clock: Clock = clock if clock is not None else WallClock()
+        if latency_timer_ms is not None and not (
+            math.isfinite(latency_timer_ms) and latency_timer_ms > 0
+        ):
+            raise ConfigError(
+                f"latency_timer_ms must be a finite number > 0, got {latency_timer_ms!r}"
+            )
+        self.latency_timer_ms = latency_timer_ms
+        # dynamixel_sdk's PortHandler, PacketHandler, GroupSyncRead (an untyped library):
+        # None until open()
+        self._port: Any = None
+        self._ph: Any = None
+        self._gsr: Any = None
         self._gsw: dict[str, object] = {}
         self._pwm_limit_counts = units.PWM_FULL_SCALE
         #: Duty of the last Goal PWM written per servo (after the PWM Limit clamp).
@@ -182,7 +252,7 @@ class DynamixelBus:
         self.last_error = ""
 
     # ------------------------------------------------------------------ helpers
-    def _sdk(self):  # noqa: ANN202
+    def _sdk(self):
         import dynamixel_sdk
 
         return dynamixel_sdk
@@ -314,10 +384,13 @@ class DynamixelBus:
         self.frame_shift_ticks = [0] * setup.n_motors
         self.rebasings = []
         self.zero_ticks = ()
-        port = sdk.PortHandler(self.port_name)
+        port = _port_handler_class()(self.port_name, self.latency_timer_ms)
+        attach = getattr(self.clock, "attach_host", None)
+        if attach is not None:  # a lock-step emulator follows what this port writes
+            attach(lambda: port.bytes_written)
         try:
             ok = port.setBaudRate(self.baud)
-        except Exception as err:  # noqa: BLE001 - pyserial raises several types
+        except Exception as err:
             raise BusError(f"serial port {self.port_name!r} cannot be opened: {err}") from err
         if not ok:
             raise BusError(
@@ -328,7 +401,7 @@ class DynamixelBus:
         models, firmware = [], []
         try:
             for dxl_id in setup.ids:
-                model, res, err = self._call("a ping", self._ph.ping, self._port, dxl_id)
+                model, res, _alert = self._call("a ping", self._ph.ping, self._port, dxl_id)
                 if res != 0:
                     raise BusError(
                         f"servo {dxl_id} did not answer a ping at {self.baud} baud "
@@ -367,7 +440,9 @@ class DynamixelBus:
             self._write(dxl_id, "bus_watchdog", 0)  # clears a tripped watchdog
         hw = self._read(dxl_id, "hardware_error_status")
         if hw:
-            names = ", ".join(b.name.lower() for b in xl430.HardwareErrorBit if hw & b) or hex(hw)
+            names = ", ".join(str(b.name).lower() for b in xl430.HardwareErrorBit if hw & b) or hex(
+                hw
+            )
             raise BusError(
                 f"servo {dxl_id} reports hardware error 0x{hw:02x} ({names}); remove the cause, "
                 "then power-cycle or reboot the servo"
@@ -385,8 +460,8 @@ class DynamixelBus:
         self._write(dxl_id, "drive_mode", int(drive))
         self._pwm_limit_counts = int(round(setup.pwm_limit * units.PWM_FULL_SCALE))
         self._write(dxl_id, "pwm_limit", self._pwm_limit_counts)
-        for k, name in enumerate(self._feedback_bytes()):
-            self._write(dxl_id, f"indirect_address_{k + 1}", name)
+        for k, address in enumerate(self._feedback_bytes()):
+            self._write(dxl_id, f"indirect_address_{k + 1}", address)
         if setup.mode == "position-stream" and setup.position_gains:
             for name, value in setup.position_gains.items():
                 self._write(dxl_id, name, int(value))
@@ -447,7 +522,9 @@ class DynamixelBus:
         for dxl_id, tok in zip(s.ids, tokens, strict=True):
             self._write(dxl_id, POWER_TOKEN_ITEM, int(tok))
 
-    def apply_calibration(self, zero_ticks_at_calibration_frame: tuple[int, ...]) -> tuple[int, ...]:
+    def apply_calibration(
+        self, zero_ticks_at_calibration_frame: tuple[int, ...]
+    ) -> tuple[int, ...]:
         """Establish the zero from a calibration's ``zero_ticks`` (its last recorded frame).
 
         The re-basings made since :meth:`open` are applied; return the zero in the
@@ -467,7 +544,8 @@ class DynamixelBus:
                 f"the bus has {s.n_motors} servos"
             )
         self.zero_ticks = tuple(
-            int(z) + sh for z, sh in zip(zero_ticks_at_calibration_frame, self.frame_shift_ticks, strict=True)
+            int(z) + sh
+            for z, sh in zip(zero_ticks_at_calibration_frame, self.frame_shift_ticks, strict=True)
         )
         return self.zero_ticks
 
@@ -518,10 +596,10 @@ class DynamixelBus:
         s = self._require()
         if not self.zero_ticks:
             raise BusError("the motor zero is not established; apply a calibration first")
-        res = self._call("a sync read", self._gsr.txRxPacket)  # type: ignore[union-attr]
+        res = self._call("a sync read", self._gsr.txRxPacket)
         if res == COMM_PORT_BUSY:
             self._unstick(res)
-            res = self._call("a sync read", self._gsr.txRxPacket)  # type: ignore[union-attr]
+            res = self._call("a sync read", self._gsr.txRxPacket)
         if res != 0:
             self.last_error = self._ph.getTxRxResult(res)
             raise BusError(
@@ -531,7 +609,7 @@ class DynamixelBus:
         vals: dict[str, list[int]] = {name: [] for name in FEEDBACK_ITEMS}
         for dxl_id in s.ids:
             for name, (off, size) in FEEDBACK_LAYOUT.items():
-                raw = self._gsr.getData(dxl_id, INDIRECT_DATA_1 + off, size)  # type: ignore[union-attr]
+                raw = self._gsr.getData(dxl_id, INDIRECT_DATA_1 + off, size)
                 it = xl430.ITEMS[name]
                 vals[name].append(xl430.to_signed(raw, size) if it.signed else int(raw))
         self._track_unexpected_rebase(vals["present_position"], vals["torque_enable"])
@@ -567,8 +645,11 @@ class DynamixelBus:
         if prev_raw is None or prev_torque is None:
             return
         changed = [k for k in range(len(raw)) if now_torque[k] != prev_torque[k]]
-        jumps = [(k, raw[k] - prev_raw[k]) for k in changed
-                 if abs(raw[k] - prev_raw[k]) > TICKS_PER_TURN // 2]
+        jumps = [
+            (k, raw[k] - prev_raw[k])
+            for k in changed
+            if abs(raw[k] - prev_raw[k]) > TICKS_PER_TURN // 2
+        ]
         if not jumps:
             return
         with self._rebasing():
@@ -583,24 +664,41 @@ class DynamixelBus:
         return int(units.rad_to_ticks(th, self.zero_ticks[k]))
 
     def write(self, command: Command) -> None:
-        """One sync write of the command to every servo."""
+        """One sync write of the command to every servo.
+
+        A :class:`PwmCommand` needs mode ``pwm``; a :class:`PositionCommand` mode
+        ``position-stream`` or ``profile`` (a hold); a :class:`ProfileCommand` mode
+        ``profile``.
+        """
         s = self._require()
-        value = np.asarray(command.value, dtype=float)
+        if isinstance(command, PwmCommand):
+            kind, value = "pwm", command.voltage_v
+        elif isinstance(command, PositionCommand):
+            kind, value = "position", command.motor_angle_rad
+        elif isinstance(command, ProfileCommand):
+            kind, value = "profile", command.motor_angle_rad
+        else:
+            raise ConfigError(
+                f"command must be a PwmCommand, PositionCommand or ProfileCommand, "
+                f"got {type(command).__name__}"
+            )
         if value.shape != (s.n_motors,):
-            raise ConfigError(f"command value must have shape ({s.n_motors},), got {value.shape}")
-        gsw = self._gsw.get(command.kind)
+            raise ConfigError(f"command must hold {s.n_motors} values, got {value.shape[0]}")
+        gsw = self._gsw.get(kind)
         if gsw is None:
             raise ConfigError(
-                f"command kind must be one of {sorted(self._gsw)}, got {command.kind!r}"
+                f"a {type(command).__name__} cannot be sent in mode {s.mode!r} (it accepts "
+                f"{sorted(self._gsw)} commands)"
             )
         gsw.clearParam()  # type: ignore[attr-defined]
-        counts = [self.pwm_counts(v) for v in value] if command.kind == "pwm" else []
+        counts = [self.pwm_counts(v) for v in value] if kind == "pwm" else []
         for k, dxl_id in enumerate(s.ids):
-            if command.kind == "pwm":
+            if kind == "pwm":
                 data = xl430.encode_value(counts[k], 2)
-            elif command.kind == "position":
+            elif kind == "position":
                 data = xl430.encode_value(self._goal_ticks(value[k], k), 4)
             else:
+                assert isinstance(command, ProfileCommand)
                 total = max(0, min(32737, xl430.s_to_profile_ms(command.total_time_s)))
                 accel = max(0, min(total // 2, xl430.s_to_profile_ms(command.accel_time_s)))
                 data = (
@@ -617,8 +715,9 @@ class DynamixelBus:
             raise BusError(
                 f"sync write to servos {list(s.ids)} failed ({self._ph.getTxRxResult(res)})"
             )
-        self.last_duty = (np.array(counts, dtype=float) / units.PWM_FULL_SCALE
-                          if command.kind == "pwm" else None)
+        self.last_duty = (
+            np.array(counts, dtype=float) / units.PWM_FULL_SCALE if kind == "pwm" else None
+        )
 
     def pwm_counts(self, voltage_v: float) -> int:
         """Goal PWM [counts] a voltage command becomes (clamped to the PWM Limit)."""
@@ -670,13 +769,17 @@ class DynamixelBus:
                 self._stop_retry(s, hold, torque, msgs)
         return self._stop_report(s, hold, torque, msgs, velocity, output, max_passive_speed_rad_s)
 
-    def _stop_writes(self, s: DeviceSetup, hold: bool, torque: list[bool | None], msgs: list[str]) -> None:
+    def _stop_writes(
+        self, s: DeviceSetup, hold: bool, torque: list[bool | None], msgs: list[str]
+    ) -> None:
         for k, dxl_id in enumerate(s.ids):
             try:
                 self._write_rebasing(dxl_id, "torque_enable", 0)
                 if hold:
                     if s.mode == "pwm":
-                        self._write_rebasing(dxl_id, "operating_mode", int(OperatingMode.EXTENDED_POSITION))
+                        self._write_rebasing(
+                            dxl_id, "operating_mode", int(OperatingMode.EXTENDED_POSITION)
+                        )
                     self._write(dxl_id, "bus_watchdog", 0)
                     self._write(dxl_id, "goal_position", self._read(dxl_id, "present_position"))
                     self._write_rebasing(dxl_id, "torque_enable", 1)
@@ -686,7 +789,9 @@ class DynamixelBus:
             except BusError as err:
                 msgs.append(f"servo {dxl_id}: {err}")
 
-    def _stop_retry(self, s: DeviceSetup, hold: bool, torque: list[bool | None], msgs: list[str]) -> None:
+    def _stop_retry(
+        self, s: DeviceSetup, hold: bool, torque: list[bool | None], msgs: list[str]
+    ) -> None:
         for k, dxl_id in enumerate(s.ids):  # one more try for a servo that did not answer
             if torque[k] is None:
                 try:
@@ -698,8 +803,14 @@ class DynamixelBus:
                     pass
 
     def _stop_report(
-        self, s: DeviceSetup, hold: bool, torque: list[bool | None], msgs: list[str],
-        velocity: list[float | None], output: list[float | None], max_passive_speed_rad_s: float,
+        self,
+        s: DeviceSetup,
+        hold: bool,
+        torque: list[bool | None],
+        msgs: list[str],
+        velocity: list[float | None],
+        output: list[float | None],
+        max_passive_speed_rad_s: float,
     ) -> StopReport:
         # driven: faster than the arm moves by itself, or (torque off) an output stage
         # that still applies a voltage, e.g. stalled against the arm
@@ -716,20 +827,32 @@ class DynamixelBus:
         for k, dxl_id in enumerate(s.ids):
             if not confirmed[k]:
                 if torque[k] is None:
-                    msgs.append(f"servo {dxl_id} did not confirm {'hold' if hold else 'torque-off'} "
-                                "(no answer); its bus watchdog stops it")
+                    msgs.append(
+                        f"servo {dxl_id} did not confirm {'hold' if hold else 'torque-off'} "
+                        "(no answer); its bus watchdog stops it"
+                    )
                     self._last_resort(dxl_id)
                 elif hold:
-                    msgs.append(f"servo {dxl_id} cannot hold: its torque stays off (hardware error latched)")
+                    msgs.append(
+                        f"servo {dxl_id} cannot hold: its torque stays off (hardware error latched)"
+                    )
                 else:
-                    msgs.append(f"servo {dxl_id} did NOT turn its torque off (Torque Enable still "
-                                "reads 1); its bus watchdog stays armed")
+                    msgs.append(
+                        f"servo {dxl_id} did NOT turn its torque off (Torque Enable still "
+                        "reads 1); its bus watchdog stays armed"
+                    )
             if fast[k]:
-                how = "" if moving[k] else " (dragged through the cables by the servo that did not stop)"
+                how = (
+                    ""
+                    if moving[k]
+                    else " (dragged through the cables by the servo that did not stop)"
+                )
                 v, o = velocity[k] or 0.0, output[k] or 0.0
                 if not hold and abs(o) > STOP_MAX_DUTY:
-                    msgs.append(f"servo {dxl_id}'s output stage still applies {100 * o:.1f} % of duty "
-                                f"after the torque-off (Present PWM), moving at {v:.2f} rad/s{how}")
+                    msgs.append(
+                        f"servo {dxl_id}'s output stage still applies {100 * o:.1f} % of duty "
+                        f"after the torque-off (Present PWM), moving at {v:.2f} rad/s{how}"
+                    )
                 else:
                     msgs.append(
                         f"servo {dxl_id} is still moving at {v:.2f} rad/s after the stop, more "
@@ -760,11 +883,16 @@ class DynamixelBus:
         peak: list[float | None] = [None] * s.n_motors
         duty: list[float | None] = [None] * s.n_motors
         for _ in range(3):
-            self._sleep(STOP_WATCH_S / 3)
+            self.clock.sleep(STOP_WATCH_S / 3)
             for k, dxl_id in enumerate(s.ids):
                 try:
-                    v = abs(float(units.velocity_units_to_rad_s(
-                        self._read(dxl_id, "present_velocity", retries=1))))
+                    v = abs(
+                        float(
+                            units.velocity_units_to_rad_s(
+                                self._read(dxl_id, "present_velocity", retries=1)
+                            )
+                        )
+                    )
                     d = abs(float(units.pwm_to_duty(self._read(dxl_id, "present_pwm", retries=1))))
                 except BusError:
                     continue

@@ -143,7 +143,7 @@ class Calibration:
 
     def age_s(self, now: _dt.datetime | None = None) -> float:
         """Seconds since the calibration was made."""
-        now = now or _dt.datetime.now(_dt.timezone.utc)
+        now = now or _dt.datetime.now(_dt.UTC)
         return (now - _dt.datetime.fromisoformat(self.created_utc)).total_seconds()
 
     def with_zero_ticks(self, zero_ticks: tuple[int, ...]) -> Calibration:
@@ -153,8 +153,15 @@ class Calibration:
             for s, z in zip(self.servos, zero_ticks, strict=True)
         )
         return Calibration(
-            self.created_utc, _now(), self.elbow_angle_rad, self.fingerprint, self.mount_signs,
-            servos, self.port, self.note, False,
+            self.created_utc,
+            _now(),
+            self.elbow_angle_rad,
+            self.fingerprint,
+            self.mount_signs,
+            servos,
+            self.port,
+            self.note,
+            False,
         )
 
     def marked_rebasing(self) -> Calibration:
@@ -162,8 +169,15 @@ class Calibration:
         writes, replaced after them; a file left like this (the host died in between) is
         refused."""
         return Calibration(
-            self.created_utc, _now(), self.elbow_angle_rad, self.fingerprint, self.mount_signs,
-            self.servos, self.port, self.note, True,
+            self.created_utc,
+            _now(),
+            self.elbow_angle_rad,
+            self.fingerprint,
+            self.mount_signs,
+            self.servos,
+            self.port,
+            self.note,
+            True,
         )
 
     # -------------------------------------------------------------- file I/O
@@ -197,18 +211,29 @@ class Calibration:
             raise CalibrationError(f"calibration file {p} cannot be read: {err}") from err
         try:
             if raw.get("format") != CALIBRATION_FORMAT:
-                raise ValueError(f"format must be {CALIBRATION_FORMAT!r}, got {raw.get('format')!r}")
+                raise ValueError(
+                    f"format must be {CALIBRATION_FORMAT!r}, got {raw.get('format')!r}"
+                )
             servos = tuple(
                 ServoCalibration(
-                    int(s["id"]), int(s["zero_ticks"]), int(s["single_turn_ticks"]),
-                    int(s["homing_offset"]), int(s["token"]),
+                    int(s["id"]),
+                    int(s["zero_ticks"]),
+                    int(s["single_turn_ticks"]),
+                    int(s["homing_offset"]),
+                    int(s["token"]),
                 )
                 for s in raw["servos"]
             )
             cal = cls(
-                str(raw["created_utc"]), str(raw["updated_utc"]), float(raw["elbow_angle_rad"]),
-                str(raw["fingerprint"]), tuple(int(v) for v in raw["mount_signs"]), servos,
-                str(raw.get("port", "")), str(raw.get("note", "")), bool(raw.get("rebasing", False)),
+                str(raw["created_utc"]),
+                str(raw["updated_utc"]),
+                float(raw["elbow_angle_rad"]),
+                str(raw["fingerprint"]),
+                tuple(int(v) for v in raw["mount_signs"]),
+                servos,
+                str(raw.get("port", "")),
+                str(raw.get("note", "")),
+                bool(raw.get("rebasing", False)),
             )
             if _dt.datetime.fromisoformat(cal.created_utc).tzinfo is None:
                 raise ValueError(f"created_utc must carry a time zone, got {cal.created_utc!r}")
@@ -220,7 +245,7 @@ class Calibration:
 
 
 def _now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat()
+    return _dt.datetime.now(_dt.UTC).isoformat()
 
 
 def make_calibration(
@@ -253,8 +278,9 @@ def make_calibration(
         )
         for i, p, h, t in zip(ids, present_ticks, homing_offsets, tokens, strict=True)
     )
-    return Calibration(now, now, float(elbow_angle_rad), fingerprint, tuple(mount_signs), servos,
-                       port, note)
+    return Calibration(
+        now, now, float(elbow_angle_rad), fingerprint, tuple(mount_signs), servos, port, note
+    )
 
 
 def check_calibration(
@@ -357,7 +383,11 @@ def calibrate_bus(
     setup = bus.setup
     present = bus.present_ticks()
     theta = float(model.geometry.motor_angle(elbow_angle_rad))
-    if previous is not None and not force and abs(previous.elbow_angle_rad - elbow_angle_rad) < 1e-9:
+    if (
+        previous is not None
+        and not force
+        and abs(previous.elbow_angle_rad - elbow_angle_rad) < 1e-9
+    ):
         _, J, _, _ = model.geometry.motor_angle_derivatives(elbow_angle_rad)
         for s, p in zip(previous.servos, present, strict=False):
             d = (p - s.single_turn_ticks) % TICKS_PER_TURN

@@ -1,6 +1,6 @@
 """One small interface to the two motors: the simulated plant, the emulator and the bus.
 
-A session (:mod:`cadel.hardware.session`) sees only :class:`Device`: ``open`` (connect,
+A session (:mod:`cadel.session`) sees only :class:`Device`: ``open`` (connect,
 check, configure), ``enable`` (torque on), ``read`` (the state of every motor in one
 transaction), ``write`` (one command for every motor), ``stop`` (torque off or hold)
 and ``close``.  Implementations:
@@ -19,17 +19,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal, Protocol, runtime_checkable
+from typing import ClassVar, Protocol, TypeAlias, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from cadel.errors import ConfigError
+from cadel.kinds import SessionMode
 
 FloatArray = NDArray[np.float64]
 
-#: The control modes of a session and the servo operating mode each one uses.
-MODES: tuple[str, ...] = ("pwm", "position-stream", "profile")
+#: The control modes of a session (each uses its own servo operating mode).
+MODES: tuple[SessionMode, ...] = tuple(SessionMode)
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,7 @@ class DeviceSetup:
     (:mod:`cadel.hardware.calibration`), never from where the arm happens to rest.
     """
 
-    mode: str = "pwm"
+    mode: SessionMode = SessionMode.PWM
     ids: tuple[int, ...] = (1, 2)
     mount_signs: tuple[int, ...] = (1, -1)
     supply_voltage_v: float = 12.0
@@ -73,7 +74,8 @@ class DeviceSetup:
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
-            raise ConfigError(f"device mode must be one of {MODES}, got {self.mode!r}")
+            raise ConfigError(f"device mode must be one of {list(MODES)}, got {self.mode!r}")
+        object.__setattr__(self, "mode", SessionMode(self.mode))
         if len(self.mount_signs) != len(self.ids) or any(
             s not in (1, -1) for s in self.mount_signs
         ):
@@ -129,26 +131,94 @@ class DeviceState:
     torque_enabled: NDArray[np.bool_] | None = None
 
 
+def _per_motor(value: ArrayLike, name: str) -> FloatArray:
+    v = np.array(value, dtype=float).reshape(-1)
+    if v.size == 0 or not np.all(np.isfinite(v)):
+        raise ConfigError(f"{name} must be finite numbers, one per motor, got {v.tolist()}")
+    return v
+
+
 @dataclass(frozen=True)
-class Command:
-    """One command for every motor (SI, winding positive).
+class PwmCommand:
+    """Armature voltage of every motor [V], winding positive (Goal PWM, mode ``pwm``).
 
     Attributes
     ----------
-    kind : {"pwm", "position", "profile"}
-        ``"pwm"``: ``value`` is the armature voltage [V] (Goal PWM); ``"position"``:
-        the goal motor angle [rad] (Goal Position, no profile); ``"profile"``: the goal
-        motor angle reached in ``total_time_s`` with ``accel_time_s`` of acceleration
-        (time-based Profile Velocity / Acceleration).
-    value : ndarray, shape (n_motors,)
-    accel_time_s, total_time_s : float
-        Profile times [s] (``"profile"`` only).
+    voltage_v : ndarray, shape (n_motors,)
     """
 
-    kind: Literal["pwm", "position", "profile"]
-    value: FloatArray
+    voltage_v: FloatArray
+    mode: ClassVar[SessionMode] = SessionMode.PWM
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "voltage_v", _per_motor(self.voltage_v, "voltage_v"))
+
+    @property
+    def logged(self) -> FloatArray:
+        """What the log's ``command_k`` column holds: the voltage [V]."""
+        return self.voltage_v
+
+
+@dataclass(frozen=True)
+class PositionCommand:
+    """Goal motor angle of every motor [rad], winding positive, no profile (Goal
+    Position, mode ``position-stream``; also the hold of the profile mode).
+
+    Attributes
+    ----------
+    motor_angle_rad : ndarray, shape (n_motors,)
+    """
+
+    motor_angle_rad: FloatArray
+    mode: ClassVar[SessionMode] = SessionMode.POSITION_STREAM
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "motor_angle_rad", _per_motor(self.motor_angle_rad, "motor_angle_rad")
+        )
+
+    @property
+    def logged(self) -> FloatArray:
+        """What the log's ``command_k`` column holds: the goal angle [rad]."""
+        return self.motor_angle_rad
+
+
+@dataclass(frozen=True)
+class ProfileCommand:
+    """Goal motor angle [rad] reached in ``total_time_s`` with ``accel_time_s`` of
+    acceleration (time-based Profile Velocity / Acceleration, mode ``profile``).
+
+    Attributes
+    ----------
+    motor_angle_rad : ndarray, shape (n_motors,)
+    accel_time_s, total_time_s : float
+        Profile times [s]; both 0 is no profile (a hold).
+    """
+
+    motor_angle_rad: FloatArray
     accel_time_s: float = 0.0
     total_time_s: float = 0.0
+    mode: ClassVar[SessionMode] = SessionMode.PROFILE
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "motor_angle_rad", _per_motor(self.motor_angle_rad, "motor_angle_rad")
+        )
+        a, t = float(self.accel_time_s), float(self.total_time_s)
+        if not (math.isfinite(a) and math.isfinite(t) and a >= 0 and t >= 0):
+            raise ConfigError(
+                f"profile times must be finite numbers >= 0 s, got accel_time_s={a!r}, "
+                f"total_time_s={t!r}"
+            )
+
+    @property
+    def logged(self) -> FloatArray:
+        """What the log's ``command_k`` column holds: the goal angle [rad]."""
+        return self.motor_angle_rad
+
+
+#: One command for every motor: one small type per mode, each with its unit in its field.
+Command: TypeAlias = PwmCommand | PositionCommand | ProfileCommand
 
 
 @dataclass(frozen=True)
@@ -210,7 +280,8 @@ class StopReport:
     def failed_ids(self) -> tuple[int, ...]:
         """IDs of the motors that answered but did not stop (torque still on, or driven)."""
         return tuple(
-            i for k, (i, c) in enumerate(zip(self.ids, self.confirmed, strict=False))
+            i
+            for k, (i, c) in enumerate(zip(self.ids, self.confirmed, strict=False))
             if not c and not self._unreachable(k)
         )
 
@@ -273,7 +344,7 @@ class SimulatedDevice:
         Control period [s].
     """
 
-    def __init__(self, model, dt_s: float) -> None:  # noqa: ANN001 - DeviceModel
+    def __init__(self, model, dt_s: float) -> None:
         from cadel.model.plant import NonlinearPlant
 
         if not (math.isfinite(dt_s) and dt_s > 0):
@@ -317,7 +388,8 @@ class SimulatedDevice:
             position_rad=out.motor_angle_rad[0].copy(),
             velocity_rad_s=out.motor_speed_rad_s[0].copy(),
             pwm_duty=u[0] / v,
-            load=out.motor_torque_nm[0] / max(self.model.motor.stall_torque_nm(v), 1e-9),
+            # the emulator's scaling: the model's one Present Load at the present supply
+            load=np.asarray(self.model.present_load(out.motor_torque_nm[0], v), dtype=float),
             input_voltage_v=np.full(n, v),
             temperature_c=np.full(n, 25.0),
             hardware_error=np.zeros(n, dtype=np.int64),
@@ -327,12 +399,13 @@ class SimulatedDevice:
         )
 
     def write(self, command: Command) -> None:
-        if command.kind != "pwm":
+        if not isinstance(command, PwmCommand):
             raise ConfigError(
-                f"the simulated device accepts 'pwm' commands only, got {command.kind!r}"
+                f"the simulated device accepts PwmCommand only (mode 'pwm'), got "
+                f"{type(command).__name__}"
             )
         lim = self.model.supply_voltage_v * (self._setup.pwm_limit if self._setup else 1.0)
-        self._u = np.clip(np.asarray(command.value, dtype=float), -lim, lim).reshape(1, -1)
+        self._u = np.clip(command.voltage_v, -lim, lim).reshape(1, -1)
         self.last_duty = self._u[0] / self.model.supply_voltage_v
 
     def stop(self, hold: bool, max_passive_speed_rad_s: float = math.inf) -> StopReport:

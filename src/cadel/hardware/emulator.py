@@ -8,18 +8,30 @@
 (1060, 0, 0)
 
 Architecture: :class:`~cadel.hardware.pty_transport.PtyTransport` moves bytes,
-:class:`~cadel.hardware.protocol.FrameParser` finds packets, this module applies the
-Protocol 2.0 rules (addressing, broadcast, status return level, return delay, sync/bulk
-ordering, fast reads) to a list of :class:`~cadel.hardware.servo.EmulatedServo`, and
+:class:`~cadel.hardware.protocol.FrameParser` finds packets,
+:mod:`~cadel.hardware.packet_rules` applies the Protocol 2.0 rules (addressing,
+broadcast, status return level, sync/bulk ordering, fast reads) to a list of
+:class:`~cadel.hardware.emulated_servo.EmulatedServo`, this module runs them in time (the
+thread, the clock, wire timing and Return Delay Time, fault injection), and
 :class:`~cadel.hardware.physics.PlantPhysics` moves the motors with
 :mod:`cadel.model` (one implementation of the physics).
 
-Time: one background thread advances the simulated clock with the wall clock
-(``time.monotonic``) in control periods of 1 ms; a packet is handled at the simulated
-time of its arrival.  With ``wire_timing`` each packet also occupies the bus for
-10 bits per byte at the baud rate, and each servo waits its Return Delay Time before
-answering, so loop rates measured against the emulator approximate a real bus (without
-the USB latency of a real adapter).
+Time: in real-time mode (the default) one background thread advances the simulated
+clock with the wall clock (``time.monotonic``) in control periods of 1 ms; a packet is
+handled at the simulated time of its arrival.  With ``wire_timing`` each packet also
+occupies the bus for 10 bits per byte at the baud rate, and each servo waits its Return
+Delay Time before answering, so loop rates measured against the emulator approximate a
+real bus (without the USB latency of a real adapter).
+
+Lock-step mode (``lockstep=True``): the emulated time stands still until the host lets
+it pass.  The thread still answers every packet at once, but the clock advances only by
+:meth:`Emulator.advance_to` (called by a :class:`LockstepClock` when the host sleeps
+until its next period) and by the bus time of each exchange (its wire time with
+``wire_timing``; a status packet the host never gets costs it the SDK's packet timeout,
+:data:`LOCKSTEP_PACKET_TIMEOUT_S`).  Before the clock advances, every byte the host has
+written is received and executed, so a Goal PWM sent without an answer (sync write)
+takes effect at the same emulated instant on an idle and on a busy machine: a session in
+lock-step is deterministic whatever the load.
 
 Baud rate: a pty carries no baud rate, but the host's setting can be read back with
 ``tcgetattr``; a servo whose Baud Rate(8) does not match the host's rate does not hear
@@ -32,10 +44,17 @@ faults (:meth:`~Emulator.drop_responses`, :meth:`~Emulator.delay_responses`,
 :meth:`~Emulator.lose_torque`, :meth:`~Emulator.reverse_leads`) and servo events
 (:meth:`~Emulator.raise_hardware_error`, :meth:`~Emulator.set_supply_voltage`,
 :meth:`~Emulator.heat`, :meth:`~Emulator.power_cycle`).
+
+Long module: the emulator's runtime -- the thread, the two time bases (real time and
+lock-step), the packet schedule with wire timing, the pty's plug/unplug lifecycle and the
+emulator process -- which share one lock and one clock; the protocol rules
+(:mod:`~cadel.hardware.packet_rules`), the faults (:mod:`~cadel.hardware.emulator_faults`)
+and the servo firmware (:mod:`~cadel.hardware.emulated_servo`) are modules of their own.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import subprocess
@@ -44,17 +63,26 @@ import tempfile
 import termios
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from cadel.errors import BusError, ConfigError
 from cadel.hardware import protocol as p
 from cadel.hardware import xl430
-from cadel.hardware.faults import FaultState, check_reads_back, corrupt
+from cadel.hardware.emulated_servo import (
+    CONTROL_PERIOD_S,
+    EmulatedServo,
+    MotorReading,
+    ThermalParams,
+)
+from cadel.hardware.emulator_faults import FaultInjection
+from cadel.hardware.faults import FaultState, corrupt
+from cadel.hardware.packet_rules import answers_awaited, execute
 from cadel.hardware.physics import PlantPhysics
-from cadel.hardware.protocol import ErrorCode, Instruction
+from cadel.hardware.protocol import ErrorCode
 from cadel.hardware.pty_transport import PtyTransport
-from cadel.hardware.servo import CONTROL_PERIOD_S, EmulatedServo, MotorReading, ThermalParams
+from cadel.kinds import ResponseFault
 
 #: Largest lag of the simulated clock behind the wall clock [s]; beyond it the clock is
 #: re-based (simulated time runs slower instead of jumping).
@@ -64,11 +92,36 @@ MAX_CATCH_UP_S = 0.25
 DEFAULT_REBOOT_TIME_S = 0.1
 #: Longest wait of :meth:`Emulator.unplug` for the emulator thread to release the pty [s].
 UNPLUG_TIMEOUT_S = 5.0
+#: Emulated time a host loses to a status packet that never comes, in lock-step mode [s]:
+#: the SDK's packet timeout ``2 * LATENCY_TIMER + 2 ms`` with its default 16 ms latency
+#: timer (plus the bytes' wire time, neglected).  A delayed answer at least this late is
+#: lost to the host as well.
+LOCKSTEP_PACKET_TIMEOUT_S = 0.034
+#: Longest wall-clock wait of the host for the emulator thread to receive what it wrote,
+#: in lock-step mode [s] (a guard against a dead thread, not a timing requirement).
+LOCKSTEP_SYNC_TIMEOUT_S = 10.0
 
 _TERMIOS_BAUDS = {
     getattr(termios, f"B{b}"): b
-    for b in (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
-              1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
+    for b in (
+        9600,
+        19200,
+        38400,
+        57600,
+        115200,
+        230400,
+        460800,
+        500000,
+        576000,
+        921600,
+        1000000,
+        1152000,
+        2000000,
+        2500000,
+        3000000,
+        3500000,
+        4000000,
+    )
     if hasattr(termios, f"B{b}")
 }
 
@@ -97,6 +150,9 @@ class EmulatorOptions:
         Time a servo stays deaf after REBOOT [s].
     thermal : ThermalParams
         Thermal model of each servo.
+    lockstep : bool
+        Lock-step mode (see the module docstring): emulated time advances only through
+        :meth:`Emulator.advance_to` / a :class:`LockstepClock`, never with the wall clock.
     """
 
     baud: int = 57_600
@@ -106,10 +162,11 @@ class EmulatorOptions:
     initial_positions: tuple[int, ...] | None = None
     supply_voltage_v: float | None = None
     reboot_time_s: float = DEFAULT_REBOOT_TIME_S
-    thermal: ThermalParams = ThermalParams()
+    thermal: ThermalParams = ThermalParams()  # noqa: RUF009 - frozen: one shared default is safe
+    lockstep: bool = False
 
 
-class Emulator:
+class Emulator(FaultInjection):
     """Any number of XL430-W250-T servos on one pty, run by a background thread.
 
     Parameters
@@ -119,8 +176,11 @@ class Emulator:
     model : cadel.model.DeviceModel or None
         Physics parameters; None: ``cadel.model.default_device_model()``.
     options : EmulatorOptions or None
-        Everything else; keyword arguments override single fields, e.g.
-        ``Emulator([1, 2], baud=1_000_000, wire_timing=True)``.
+        Everything else (see :class:`EmulatorOptions` for each field and its default).
+    baud, wire_timing, coupled, mount_signs, initial_positions, supply_voltage_v, \
+reboot_time_s, thermal, lockstep
+        Override that field of ``options`` (None: keep it), e.g.
+        ``Emulator([1, 2], baud=1_000_000, wire_timing=True, lockstep=True)``.
 
     Examples
     --------
@@ -129,24 +189,43 @@ class Emulator:
     /dev/pts/5
     """
 
-    def __init__(self, ids: Sequence[int] = (1,), model: object | None = None,
-                 options: EmulatorOptions | None = None, **overrides: object) -> None:
+    def __init__(
+        self,
+        ids: Sequence[int] = (1,),
+        model: object | None = None,
+        options: EmulatorOptions | None = None,
+        *,
+        baud: int | None = None,
+        wire_timing: bool | None = None,
+        coupled: bool | None = None,
+        mount_signs: Sequence[int] | None = None,
+        initial_positions: Sequence[int] | None = None,
+        supply_voltage_v: float | None = None,
+        reboot_time_s: float | None = None,
+        thermal: ThermalParams | None = None,
+        lockstep: bool | None = None,
+    ) -> None:
         opts = options or EmulatorOptions()
-        if overrides:
-            fields = set(EmulatorOptions.__dataclass_fields__)
-            bad = sorted(set(overrides) - fields)
-            if bad:
-                raise ConfigError(f"emulator option must be one of {sorted(fields)}, got {bad[0]!r}")
-            conv = {k: (tuple(v) if isinstance(v, list) else v) for k, v in overrides.items()}
-            opts = EmulatorOptions(**{**opts.__dict__, **conv})  # type: ignore[arg-type]
+        given: dict[str, Any] = {
+            "baud": baud,
+            "wire_timing": wire_timing,
+            "coupled": coupled,
+            "mount_signs": None if mount_signs is None else tuple(int(m) for m in mount_signs),
+            "initial_positions": (
+                None if initial_positions is None else tuple(int(x) for x in initial_positions)
+            ),
+            "supply_voltage_v": supply_voltage_v,
+            "reboot_time_s": reboot_time_s,
+            "thermal": thermal,
+            "lockstep": lockstep,
+        }
+        opts = dataclasses.replace(opts, **{k: v for k, v in given.items() if v is not None})
         ids = [int(i) for i in ids]
         if not ids or len(set(ids)) != len(ids) or any(not 0 <= i <= 252 for i in ids):
             raise ConfigError(f"emulator ids must be distinct integers 0..252, got {ids}")
         codes = {v: k for k, v in xl430.BAUD_RATES.items()}
         if opts.baud not in codes:
-            raise ConfigError(
-                f"emulator baud must be one of {sorted(codes)}, got {opts.baud}"
-            )
+            raise ConfigError(f"emulator baud must be one of {sorted(codes)}, got {opts.baud}")
         if model is None:
             from cadel.model import default_device_model
 
@@ -162,17 +241,23 @@ class Emulator:
             raise ConfigError(f"initial_positions must hold {n} values, got {len(positions)}")
         self.physics = PlantPhysics(model, n, coupled=opts.coupled, mount_signs=signs)  # type: ignore[arg-type]
         self.servos = [
-            EmulatedServo(i, initial_position=int(pos), baud_code=codes[opts.baud],
-                          thermal=opts.thermal)
-            for i, pos in zip(ids, positions)
+            EmulatedServo(
+                i, initial_position=int(pos), baud_code=codes[opts.baud], thermal=opts.thermal
+            )
+            for i, pos in zip(ids, positions, strict=True)
         ]
         self.supply_voltage_v = float(
-            opts.supply_voltage_v if opts.supply_voltage_v is not None
-            else model.supply_voltage_v  # type: ignore[attr-defined]
+            opts.supply_voltage_v if opts.supply_voltage_v is not None else model.supply_voltage_v  # type: ignore[attr-defined]
         )
         self.faults = FaultState()
         self._lock = threading.RLock()
+        self._rx = threading.Condition(self._lock)
         self._sim_t = 0.0
+        #: Lock-step mode: the emulated clock [s] (>= the physics time ``_sim_t``, which
+        #: moves in control periods); the host's sleeps and the bus time advance it.
+        self._clock_t = 0.0
+        #: Bytes received from the host(s) and executed (lock-step synchronisation).
+        self.bytes_received = 0
         self._t0_wall = time.monotonic()
         self._bus_free_wall = 0.0
         self._outbox: list[tuple[float, bytes]] = []
@@ -182,6 +267,8 @@ class Emulator:
         self._stop = threading.Event()
         self._unplugged = False
         self._released = threading.Event()  # set by the thread once it closed the pty
+        #: (until_s, fn): called every control period, see :meth:`each_period`.
+        self._disturbances: list[tuple[float, Callable[[Emulator], None]]] = []
         self.packets_received = 0
         self.packets_sent = 0
         self.error: BaseException | None = None
@@ -195,7 +282,9 @@ class Emulator:
         After :meth:`unplug` it is the path the adapter had (which no longer exists).
         """
         if self._transport is None:
-            raise ConfigError("emulator port is not open; call start() or use it as a context manager")
+            raise ConfigError(
+                "emulator port is not open; call start() or use it as a context manager"
+            )
         return self._transport.port
 
     def start(self) -> Emulator:
@@ -205,7 +294,7 @@ class Emulator:
         self._transport = PtyTransport()
         self._unplugged = False
         self._released.clear()
-        self._t0_wall = time.monotonic()
+        self._t0_wall = 0.0 if self.options.lockstep else time.monotonic() - self._sim_t
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="cadel-xl430-emulator", daemon=True)
         self._thread.start()
@@ -241,9 +330,76 @@ class Emulator:
     # ---------------------------------------------------------------- inspection
     @property
     def time_s(self) -> float:
-        """Simulated time since start [s]."""
+        """Simulated time since start [s] (of the physics: a multiple of 1 ms)."""
         with self._lock:
             return self._sim_t
+
+    @property
+    def lockstep(self) -> bool:
+        """True in lock-step mode."""
+        return self.options.lockstep
+
+    @property
+    def clock_s(self) -> float:
+        """The emulated clock [s]: in lock-step mode the host's time (physics time plus
+        the bus time of the period so far); in real-time mode the physics time."""
+        with self._lock:
+            return self._clock_t if self.options.lockstep else self._sim_t
+
+    # ------------------------------------------------------------------ lock-step
+    def wait_received(self, n_bytes: int, timeout_s: float = LOCKSTEP_SYNC_TIMEOUT_S) -> None:
+        """Block until ``n_bytes`` bytes (in total) have been received and executed.
+
+        Raises
+        ------
+        BusError
+            If the thread has not received them within ``timeout_s`` of wall time (it is
+            dead or the host wrote to another port), or the emulator failed.
+        """
+        with self._rx:
+            done = self._rx.wait_for(
+                lambda: (
+                    self.bytes_received >= n_bytes
+                    or self._unplugged
+                    or self._stop.is_set()
+                    or self.error is not None
+                ),
+                timeout_s,
+            )
+            if self.error is not None:
+                raise BusError(f"the emulator failed: {self.error!r}") from self.error
+            if not done:
+                raise BusError(
+                    f"lock-step emulator received {self.bytes_received} of the {n_bytes} bytes "
+                    f"the host wrote within {timeout_s:g} s; is its thread running?"
+                )
+
+    def advance_to(self, t_s: float) -> None:
+        """Lock-step mode: let the emulated clock reach ``t_s`` [s], running the physics.
+
+        Nothing happens if the clock is already there (time never runs backwards).
+
+        Raises
+        ------
+        ConfigError
+            In real-time mode (the wall clock drives it there) or for a non-finite time.
+        """
+        if not self.options.lockstep:
+            raise ConfigError("advance_to needs an emulator in lock-step mode (lockstep=True)")
+        if not math.isfinite(t_s):
+            raise ConfigError(f"advance_to needs a finite time, got {t_s!r}")
+        with self._lock:
+            if t_s > self._clock_t:
+                self._clock_t = float(t_s)
+            self._ticks_until(self._clock_t)
+
+    def _ticks_until(self, t_s: float) -> None:
+        while self._sim_t + CONTROL_PERIOD_S <= t_s + 1e-9:
+            self._tick()
+
+    def _wall(self) -> float:
+        """Time base of the packet schedule: the wall clock, or in lock-step the emulated clock."""
+        return self._clock_t if self.options.lockstep else time.monotonic()
 
     def servo(self, dxl_id: int) -> EmulatedServo:
         """The servo that has ID ``dxl_id`` now."""
@@ -263,195 +419,6 @@ class Emulator:
         """Elbow angle of a coupled emulator [rad] (NaN uncoupled)."""
         with self._lock:
             return self.physics.elbow_angle_rad
-
-    # ----------------------------------------------------------- fault injection
-    def drop_responses(self, count: int = 1, servo_id: int | None = None) -> None:
-        """Do not send the next ``count`` status packets (of ``servo_id``, or any)."""
-        self.faults.add("drop", count, servo_id)
-
-    def delay_responses(self, delay_s: float, count: int = 1, servo_id: int | None = None) -> None:
-        """Send the next ``count`` status packets ``delay_s`` late."""
-        if not (math.isfinite(delay_s) and delay_s >= 0):
-            raise ConfigError(f"delay_s must be a finite number >= 0, got {delay_s!r}")
-        self.faults.add("delay", count, servo_id, delay_s)
-
-    def corrupt_responses(self, count: int = 1, servo_id: int | None = None) -> None:
-        """Send the next ``count`` status packets with a wrong CRC."""
-        self.faults.add("corrupt", count, servo_id)
-
-    def silence(self, servo_id: int, silent: bool = True) -> None:
-        """Make a servo stop hearing and answering (a broken data line); it keeps running."""
-        self.servo(servo_id)
-        with self._lock:
-            (self.faults.silent_ids.add if silent else self.faults.silent_ids.discard)(servo_id)
-
-    def raise_hardware_error(self, servo_id: int,
-                             bits: int = xl430.HardwareErrorBit.OVERLOAD) -> None:
-        """Latch hardware error ``bits`` (Hardware Error Status layout) at the next tick."""
-        with self._lock:
-            self.servo(servo_id).injected_errors |= int(bits)
-
-    def set_supply_voltage(self, voltage_v: float) -> None:
-        """Change the supply voltage of all servos [V] (e.g. a sag)."""
-        if not (math.isfinite(voltage_v) and voltage_v >= 0):
-            raise ConfigError(f"supply voltage must be a finite number >= 0 V, got {voltage_v!r}")
-        with self._lock:
-            self.supply_voltage_v = float(voltage_v)
-
-    def heat(self, servo_id: int, delta_c: float) -> None:
-        """Raise a servo's temperature by ``delta_c`` [K]; it then cools by the thermal model."""
-        with self._lock:
-            self.servo(servo_id).temperature_c += float(delta_c)
-
-    def stick_torque(self, servo_id: int, reads_back: str = "on", stuck: bool = True,
-                     obeys_goal_pwm: bool = True) -> None:
-        """Make a servo's torque impossible to turn off (or, with ``stuck=False``, repair it).
-
-        The servo acknowledges a write of Torque Enable(64) = 0 with a status packet
-        without error, but keeps driving its motor:
-
-        * ``reads_back="on"``: the write is not applied; Torque Enable keeps reading 1 and
-          the firmware keeps controlling as before (position, velocity or PWM mode).
-          As the firmware believes torque is on, the Bus Watchdog keeps running and
-          trips as usual (its stop, Goal PWM = 0 and held goals, does stop the motor),
-          and EEPROM stays locked.
-        * ``reads_back="off"``: a lying servo.  The firmware turns torque off (Torque
-          Enable reads 0, Present Position is re-based within one turn, EEPROM unlocks),
-          but the output stage keeps applying its last output.  The firmware believes
-          torque is off, so the Bus Watchdog does not run and cannot stop it.
-
-        In both cases Goal PWM(100) writes are still stored and obeyed: in PWM mode the
-        servo keeps applying the last Goal PWM it had and follows new ones; in the other
-        modes the stuck output never exceeds |Goal PWM|.  Writing Goal PWM = 0 stops the
-        motor: that is the back-up a host must use.  Present PWM reports the duty really
-        applied.  The servo's own error shutdown cannot turn the output off either
-        (Hardware Error Status still latches and the alert bit is still sent).
-
-        The fault is in the hardware: it stays through REBOOT and :meth:`power_cycle`
-        (which start the servo with torque off and end a latched output).
-
-        Parameters
-        ----------
-        servo_id : int
-            ID of the servo.
-        reads_back : {"on", "off"}
-            What Torque Enable reads after the host wrote 0.
-        obeys_goal_pwm : bool
-            False: a welded output stage: the output freezes now, at its present value,
-            and neither Goal PWM, nor the torque-off, nor the bus watchdog changes it any
-            more (only :meth:`power_cycle`, i.e. cutting the power, ends it).
-        stuck : bool
-            True: inject the fault; False: repair it.  Repairing does not replay an
-            ignored write: a servo that still reads Torque Enable = 1 keeps driving until
-            the host writes 0 again, and a latched output stage lets go at once (the
-            firmware, which believes torque is off, then outputs 0 V).
-
-        Raises
-        ------
-        ConfigError
-            If there is no servo ``servo_id`` or ``reads_back`` is not "on" or "off".
-        """
-        mode = self._reads_back(reads_back)
-        with self._lock:
-            s = self.servo(servo_id)
-            s.stick_torque(mode if stuck else None)
-            s.output.welded = bool(stuck and not obeys_goal_pwm)
-            s.output.welded_pwm = s.pwm_out if s.output.welded else None
-
-    def lose_torque(self, servo_id: int, reads_back: str = "off", lost: bool = True) -> None:
-        """Make a servo's output stage deliver 0 V from now on (or, ``lost=False``, recover).
-
-        Models a brown-out of the motor driver in the middle of a motion: the motor is no
-        longer driven (it is braked by its back-emf, as with torque off) whatever the
-        firmware commands, and Present PWM(124) reads 0, the output really applied.
-
-        * ``reads_back="off"``: the firmware notices and turns torque off: Torque Enable
-          reads 0 (Present Position is re-based within one turn, as on every Torque
-          Enable change), with no Hardware Error bit and no alert.  The Bus Watchdog then
-          stops running.  A host may write Torque Enable = 1 again; it reads 1 but the
-          output stays dead until the fault is removed.
-        * ``reads_back="on"``: a dead output stage the firmware does not see: Torque
-          Enable still reads 1 and Goal PWM keeps its (nonzero) value while Present PWM
-          reads 0 and the motor stops.  The Bus Watchdog keeps running.
-
-        Parameters
-        ----------
-        servo_id : int
-            ID of the servo.
-        reads_back : {"on", "off"}
-            What Torque Enable reads once the output is lost.
-        lost : bool
-            True: inject the fault; False: the output stage works again and follows the
-            firmware at once (with ``"on"`` a servo still at Torque Enable = 1 resumes
-            its motion; with ``"off"`` it stays off until the host enables torque).
-
-        Raises
-        ------
-        ConfigError
-            If there is no servo ``servo_id`` or ``reads_back`` is not "on" or "off".
-        """
-        mode = self._reads_back(reads_back)
-        with self._lock:
-            self.servo(servo_id).lose_torque(mode if lost else None, self._sim_t)
-
-    def reverse_leads(self, servo_id: int, reversed: bool = True) -> None:
-        """Swap (``reversed=True``) or restore the two motor leads of a servo.
-
-        The armature voltage reaching the plant has the opposite sign of the one the
-        firmware commands, so the motor turns the wrong way and the position and
-        velocity loops have positive feedback (they run away).  The firmware does not
-        know: Present PWM still reports its command, while Present Velocity, Present
-        Position and Present Load report the real motion.
-
-        Parameters
-        ----------
-        servo_id : int
-            ID of the servo.
-        reversed : bool
-            True: leads swapped; False: wired correctly.
-
-        Raises
-        ------
-        ConfigError
-            If there is no servo ``servo_id``.
-        """
-        with self._lock:
-            self.servo(servo_id).output.leads_reversed = bool(reversed)
-
-    def power_cycle(self, servo_id: int, off_s: float = 0.0) -> None:
-        """Cut a servo's power for ``off_s`` simulated seconds and restore it.
-
-        As on a real XL430 after power-up: RAM items are back to their defaults (Torque
-        Enable 0, Bus Watchdog 0, gains, goals), EEPROM items are kept, Hardware Error
-        Status and injected errors are cleared, and the multi-turn count is lost:
-        Present Position comes back within one turn (0..4095 of the absolute encoder,
-        plus Homing Offset), with ``Present Position mod 4096`` unchanged, since the
-        encoder angle itself is absolute (ROBOTIS: "the internal turn count will be
-        reset when mode is changed or power is turned off").  The encoder is read
-        when power returns, so a motion while off is accounted for.
-
-        While off (``off_s > 0``) the servo neither hears nor answers the bus and drives
-        0 V (the plant has no open-circuit state); with ``off_s = 0`` it answers at once.
-        The REBOOT instruction does the same, deaf for ``reboot_time_s``.  Injected
-        hardware faults (:meth:`stick_torque`, :meth:`lose_torque`,
-        :meth:`reverse_leads`, :meth:`silence`) stay.
-
-        Parameters
-        ----------
-        servo_id : int
-            ID of the servo.
-        off_s : float
-            Time without power [s], >= 0.
-
-        Raises
-        ------
-        ConfigError
-            If there is no servo ``servo_id`` or ``off_s`` is not a finite number >= 0.
-        """
-        if not (math.isfinite(off_s) and off_s >= 0):
-            raise ConfigError(f"off_s must be a finite number >= 0, got {off_s!r}")
-        with self._lock:
-            self.servo(servo_id).power_cycle(self._sim_t, float(off_s))
 
     @property
     def plugged(self) -> bool:
@@ -492,9 +459,13 @@ class Emulator:
             self._unplugged = True
             thread = self._thread
         deadline = time.monotonic() + UNPLUG_TIMEOUT_S
-        while (thread is not None and thread is not threading.current_thread()
-               and thread.is_alive() and not self._released.is_set()
-               and time.monotonic() < deadline):
+        while (
+            thread is not None
+            and thread is not threading.current_thread()
+            and thread.is_alive()
+            and not self._released.is_set()
+            and time.monotonic() < deadline
+        ):
             self._released.wait(0.05)
         if not self._released.is_set():  # no thread (or a dead one): close it here
             self._release_transport()
@@ -520,13 +491,6 @@ class Emulator:
             self._unplugged = False
             return self._transport.port
 
-    @staticmethod
-    def _reads_back(value: object) -> str:
-        try:
-            return check_reads_back(value)
-        except ValueError as err:
-            raise ConfigError(str(err)) from None
-
     # --------------------------------------------------------------- the thread
     def _release_transport(self) -> None:
         """Close the pty of an unplugged emulator and drop what was in flight."""
@@ -537,6 +501,9 @@ class Emulator:
             self._released.set()
 
     def _run(self) -> None:
+        if self.options.lockstep:
+            self._run_lockstep()
+            return
         try:
             while not self._stop.is_set():
                 with self._lock:
@@ -562,8 +529,29 @@ class Emulator:
                 timeout = min(next_tick_w, next_send_w, now_w + 0.05) - now_w
                 if timeout > 0.0002 and tr.wait_readable(timeout - 0.0001):
                     self._receive(tr.read())
-        except BaseException as err:  # surfaced by run_forever / tests
+        except BaseException as err:  # noqa: BLE001 - surfaced by run_forever / tests
             self.error = err
+
+    def _run_lockstep(self) -> None:
+        """The thread in lock-step mode: answer packets at once; time is the host's."""
+        try:
+            while not self._stop.is_set():
+                with self._lock:
+                    tr = None if self._unplugged else self._transport
+                    if self._unplugged and not self._released.is_set():
+                        self._release_transport()
+                if tr is None:
+                    with self._rx:
+                        self._rx.notify_all()
+                    self._stop.wait(0.05)
+                    continue
+                if tr.wait_readable(0.05):
+                    self._receive(tr.read())
+                    self._flush(tr)
+        except BaseException as err:  # noqa: BLE001 - surfaced by run_forever / tests / wait_received
+            self.error = err
+            with self._rx:
+                self._rx.notify_all()
 
     def _advance(self, now_w: float, budget_s: float = math.inf) -> None:
         """Run control periods until the simulated clock reaches ``now_w`` or the budget ends.
@@ -585,12 +573,16 @@ class Emulator:
 
     def _tick(self) -> None:
         t = self._sim_t
+        if self._disturbances:
+            self._disturbances = [(u, fn) for u, fn in self._disturbances if t < u]
+            for _, fn in self._disturbances:
+                fn(self)
         volts = []
         for s in self.servos:
             s.watchdog(t)
             s.supply_voltage_v = self.supply_voltage_v
             s.stall_torque_nm = self.physics.stall_torque_nm(self.supply_voltage_v)
-            s.resistance_ohm = self.physics.model.motor.resistance_ohm  # type: ignore[attr-defined]
+            s.resistance_ohm = self.physics.model.motor.resistance_ohm
             v = s.control(t)
             volts.append(max(-self.supply_voltage_v, min(self.supply_voltage_v, v)))
         self.physics.step(volts, CONTROL_PERIOD_S)
@@ -600,12 +592,20 @@ class Emulator:
     def _sense_all(self, dt_s: float) -> None:
         st = self.physics.state()
         for k, s in enumerate(self.servos):
-            s.sense(MotorReading(float(st.angle_rad[k]), float(st.speed_rad_s[k]),
-                                 float(st.current_a[k]), float(st.torque_nm[k])),
-                    self.supply_voltage_v, self._sim_t, dt_s)
+            s.sense(
+                MotorReading(
+                    float(st.angle_rad[k]),
+                    float(st.speed_rad_s[k]),
+                    float(st.current_a[k]),
+                    float(st.torque_nm[k]),
+                ),
+                self.supply_voltage_v,
+                self._sim_t,
+                dt_s,
+            )
 
     def _flush(self, tr: PtyTransport) -> None:
-        now_w = time.monotonic()
+        now_w = self._wall()
         while True:
             with self._lock:
                 if not self._outbox or self._outbox[0][0] > now_w:
@@ -617,16 +617,26 @@ class Emulator:
     def _receive(self, data: bytes) -> None:
         if not data:
             return
-        now_w = time.monotonic()
-        frames = self._parser.feed(data, now_w)
-        if not frames:
-            return
-        host_baud = self._host_baud()
-        with self._lock:
+        with self._rx:
+            now_w = self._wall()
+            frames = self._parser.feed(data, now_w)
+            host_baud = self._host_baud() if frames else None
             for frame in frames:
                 self.packets_received += 1
-                self._dispatch(frame, now_w, host_baud)
+                lost = self._dispatch(frame, self._wall(), host_baud)
+                if self.options.lockstep:
+                    # the host waits for the answers (or its timeout): that time passes
+                    end = self._bus_free_wall
+                    if lost:
+                        end = max(end, now_w + LOCKSTEP_PACKET_TIMEOUT_S)
+                    if self._outbox:
+                        end = max(end, max(t for t, _ in self._outbox))
+                    if end > self._clock_t:
+                        self._clock_t = end
+                    self._ticks_until(self._clock_t)
             self._outbox.sort(key=lambda item: item[0])
+            self.bytes_received += len(data)
+            self._rx.notify_all()
 
     def _host_baud(self) -> int | None:
         tr = self._transport
@@ -637,11 +647,16 @@ class Emulator:
         return _TERMIOS_BAUDS.get(speed)
 
     # ------------------------------------------------------------ protocol rules
-    def _dispatch(self, frame: bytes, now_w: float, host_baud: int | None) -> None:
+    def _dispatch(self, frame: bytes, now_w: float, host_baud: int | None) -> bool:
+        """Execute one instruction frame; True if a status packet due to the host was lost."""
         now_s = self._sim_t
-        listeners = [s for s in self.servos
-                     if not s.rebooting(now_s) and s.id not in self.faults.silent_ids
-                     and (host_baud is None or s.baud() == host_baud)]
+        listeners = [
+            s
+            for s in self.servos
+            if not s.rebooting(now_s)
+            and s.id not in self.faults.silent_ids
+            and (host_baud is None or s.baud() == host_baud)
+        ]
         baud = host_baud or self.options.baud
         wire = self.options.wire_timing
         start_w = max(now_w, self._bus_free_wall) + (len(frame) * 10.0 / baud if wire else 0.0)
@@ -650,178 +665,120 @@ class Emulator:
             pkt = p.decode_instruction(frame)
         except p.PacketError:
             target = frame[4] if len(frame) > 4 else None
+            lost = False
             for s in listeners:
                 if s.id == target:  # a CRC (or layout) error addressed to this servo
-                    self._schedule([(s, p.encode_status(p.StatusPacket(s.id, s.error_byte(ErrorCode.CRC))))],
-                                   start_w, baud)
-            return
+                    lost |= self._schedule(
+                        [(s, p.encode_status(p.StatusPacket(s.id, s.error_byte(ErrorCode.CRC))))],
+                        start_w,
+                        baud,
+                    )
+            return lost
         bcast = pkt.id == p.BROADCAST_ID
         targets = [s for s in listeners if bcast or s.id == pkt.id]
         for s in targets:
             s.heard(now_s)
-        if not targets:
-            return
-        replies = self._execute(pkt, targets, bcast, now_s)
-        self._schedule(replies, start_w, baud)
+        replies = execute(pkt, targets, bcast, now_s, self.options.reboot_time_s) if targets else []
+        lost = self._schedule(replies, start_w, baud)
+        # fewer answers than the host waits for: it waits out its timeout (lock-step accounts it)
+        return lost or len(replies) < answers_awaited(pkt)
 
-    def _schedule(self, replies: list[tuple[EmulatedServo, bytes]], start_w: float, baud: int) -> None:
+    def _schedule(
+        self, replies: list[tuple[EmulatedServo, bytes]], start_w: float, baud: int
+    ) -> bool:
+        """Queue status packets; True if one was lost to the host (dropped, or in lock-step
+        delayed beyond the host's packet timeout)."""
         t = start_w
         wire = self.options.wire_timing
+        lost = False
         for s, data in replies:
             if wire:
                 t += s.return_delay_s() + len(data) * 10.0 / baud
             fault = self.faults.take(s.id)
             send_at = t
             if fault is not None:
-                if fault.kind == "drop":
+                if fault.kind is ResponseFault.DROP:
+                    lost = True
                     continue
-                if fault.kind == "corrupt":
+                if fault.kind is ResponseFault.CORRUPT:
                     data = corrupt(data)
-                elif fault.kind == "delay":
+                elif fault.kind is ResponseFault.DELAY:
+                    if self.options.lockstep and fault.delay_s >= LOCKSTEP_PACKET_TIMEOUT_S:
+                        lost = True  # the host gave up before it came
+                        continue
                     send_at += fault.delay_s
             self._outbox.append((send_at, data))
         self._bus_free_wall = max(self._bus_free_wall, t)
+        return lost
 
-    @staticmethod
-    def _status(s: EmulatedServo, code: int = ErrorCode.NONE, data: bytes = b"") -> tuple[EmulatedServo, bytes]:
-        return s, p.encode_status(p.StatusPacket(s.id, s.error_byte(code), data))
 
-    def _execute(self, pkt: p.InstructionPacket, targets: list[EmulatedServo], bcast: bool,
-                 now_s: float) -> list[tuple[EmulatedServo, bytes]]:
-        inst, prm = pkt.instruction, pkt.params
-        out: list[tuple[EmulatedServo, bytes]] = []
+class LockstepClock:
+    """The host's clock for an emulator in lock-step mode (:class:`cadel.clock.Clock`).
 
-        def answer(s: EmulatedServo, code: int = ErrorCode.NONE, data: bytes = b"",
-                   level: int = 2) -> None:
-            if not bcast and s.mem[68] >= level:
-                out.append(self._status(s, code, data))
+    :meth:`now` is the emulated clock; :meth:`sleep_until` first waits until the
+    emulator has received and executed every byte the attached host has written, then
+    advances the emulated time (running the servos and the plant).  Give it to the
+    host's :class:`~cadel.hardware.bus.DynamixelBus` (``clock=``), which attaches its
+    byte count when it opens, and to the session.
 
-        if inst == Instruction.PING:
-            for s in sorted(targets, key=lambda s: s.id):
-                data = xl430.encode_value(xl430.MODEL_NUMBER, 2) + bytes([xl430.FIRMWARE_VERSION])
-                out.append(self._status(s, ErrorCode.NONE, data))  # PING is always answered
-            return out
-        if inst == Instruction.READ:
-            for s in targets:
-                try:
-                    address, length = p.parse_address_length(prm)
-                except p.PacketError:
-                    answer(s, ErrorCode.DATA_LENGTH, level=1)
-                    continue
-                code, data = s.read(address, length)
-                answer(s, code, data, level=1)
-            return out
-        if inst in (Instruction.WRITE, Instruction.REG_WRITE):
-            for s in targets:
-                try:
-                    address, data = p.parse_write(prm)
-                except p.PacketError:
-                    answer(s, ErrorCode.DATA_LENGTH)
-                    continue
-                if inst == Instruction.WRITE:
-                    code = s.write(address, data, now_s)
-                else:
-                    code = s.check_write(address, data)
-                    if not code:
-                        s.fw.registered = (address, data)
-                        s.mem[69] = 1
-                answer(s, code)
-            return out
-        if inst == Instruction.ACTION:
-            for s in targets:
-                if s.fw.registered is None:
-                    answer(s, ErrorCode.INSTRUCTION)
-                    continue
-                address, data = s.fw.registered
-                s.fw.registered = None
-                s.mem[69] = 0
-                code = s.write(address, data, now_s)
-                answer(s, code)
-            return out
-        if inst == Instruction.REBOOT:
-            for s in targets:
-                answer(s)
-                s.reboot(now_s, self.options.reboot_time_s)
-            return out
-        if inst == Instruction.FACTORY_RESET:
-            option = prm[0] if len(prm) == 1 else None
-            for s in targets:
-                if option not in (0xFF, 0x01, 0x02):
-                    answer(s, ErrorCode.DATA_RANGE)
-                    continue
-                if bcast and option == 0xFF:
-                    continue  # ignored by firmware >= 42
-                answer(s)
-                s.factory_reset(option, now_s)
-            return out
-        if inst == Instruction.CLEAR:
-            for s in targets:
-                if prm != p.CLEAR_MULTI_TURN_PARAMS:
-                    answer(s, ErrorCode.DATA_RANGE)
-                    continue
-                answer(s, s.clear_multi_turn(now_s))
-            return out
-        if inst in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ):
-            if not bcast:
-                return out
-            try:
-                address, length, ids = p.parse_sync_read(prm)
-            except p.PacketError:
-                return out
-            items = [(i, address, length) for i in ids]
-            return self._group_read(items, targets, inst == Instruction.FAST_SYNC_READ)
-        if inst in (Instruction.BULK_READ, Instruction.FAST_BULK_READ):
-            if not bcast:
-                return out
-            try:
-                items = p.parse_bulk_read(prm)
-            except p.PacketError:
-                return out
-            return self._group_read(items, targets, inst == Instruction.FAST_BULK_READ)
-        if inst in (Instruction.SYNC_WRITE, Instruction.BULK_WRITE):
-            if not bcast:
-                return out
-            try:
-                if inst == Instruction.SYNC_WRITE:
-                    address, _, blocks = p.parse_sync_write(prm)
-                    writes = [(i, address, d) for i, d in blocks]
-                else:
-                    writes = p.parse_bulk_write(prm)
-            except p.PacketError:
-                return out
-            by_id = {s.id: s for s in targets}
-            for i, address, d in writes:
-                if i in by_id:
-                    by_id[i].write(address, d, now_s)
-            return out
-        for s in targets:  # undefined instruction (or Control Table Backup, not emulated)
-            answer(s, ErrorCode.INSTRUCTION)
-        return out
+    Parameters
+    ----------
+    emulator : Emulator
+        An emulator created with ``lockstep=True``.
+    pace : float
+        0: as fast as it computes.  > 0: also wait on the wall clock so that emulated
+        time runs at most ``pace`` times real time (1.0 for a demonstration); a slow
+        machine then runs slower, never differently.
 
-    def _group_read(self, items: Iterable[tuple[int, int, int]], targets: list[EmulatedServo],
-                    fast: bool) -> list[tuple[EmulatedServo, bytes]]:
-        """Answers of a sync/bulk read, in the order the IDs were asked."""
-        by_id = {s.id: s for s in targets}
-        seen: set[int] = set()
-        answers: list[tuple[EmulatedServo, int, bytes]] = []
-        for i, address, length in items:
-            s = by_id.get(i)
-            if s is None or i in seen or s.mem[68] < 1:
-                continue
-            seen.add(i)
-            code, data = s.read(address, length)
-            if code:
-                data = bytes(length)
-            answers.append((s, code, data))
-        if not answers:
-            return []
-        if not fast:
-            return [self._status(s, code, data) for s, code, data in answers]
-        blocks = [p.FastStatusBlock(s.id, s.error_byte(code), data) for s, code, data in answers]
-        # one packet for all; its wire time is accounted to the first servo, the other
-        # servos' return delays are added by a zero-length pseudo answer each
-        packet = p.encode_fast_status(blocks)
-        return [(answers[0][0], packet)]
+    Examples
+    --------
+    >>> emu = Emulator([1, 2], baud=1_000_000, lockstep=True, coupled=True)  # doctest: +SKIP
+    >>> clock = LockstepClock(emu)                                          # doctest: +SKIP
+    >>> bus = DynamixelBus(emu.port, 1_000_000, clock=clock)               # doctest: +SKIP
+    """
+
+    realtime = False
+
+    def __init__(self, emulator: Emulator, pace: float = 0.0) -> None:
+        if not emulator.lockstep:
+            raise ConfigError("LockstepClock needs an emulator created with lockstep=True")
+        if not (math.isfinite(pace) and pace >= 0):
+            raise ConfigError(f"pace must be a finite number >= 0, got {pace!r}")
+        self.emulator = emulator
+        self.pace = float(pace)
+        self._host: Callable[[], int] | None = None
+        self._offset = 0
+        self._wall0 = time.monotonic()
+        self._t0 = emulator.clock_s
+
+    def attach_host(self, bytes_written: Callable[[], int]) -> None:
+        """Follow a host port's count of written bytes (called by the bus when it opens,
+        before it writes; bytes from earlier hosts are already executed)."""
+        self._host = bytes_written
+        self._offset = self.emulator.bytes_received - int(bytes_written())
+
+    def _sync(self) -> None:
+        if self._host is not None:
+            self.emulator.wait_received(int(self._host()) + self._offset)
+
+    def now(self) -> float:
+        self._sync()
+        return self.emulator.clock_s
+
+    def sleep_until(self, t_s: float) -> None:
+        self._sync()
+        self.emulator.advance_to(t_s)
+        if self.pace > 0:
+            wait = self._wall0 + (self.emulator.clock_s - self._t0) / self.pace - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+
+    def sleep(self, duration_s: float) -> None:
+        if duration_s > 0:
+            self.sleep_until(self.now() + duration_s)
+
+    def __repr__(self) -> str:
+        return f"LockstepClock(now={self.emulator.clock_s!r}, pace={self.pace!r})"
 
 
 def spawn_emulator_process(
@@ -831,32 +788,93 @@ def spawn_emulator_process(
     wire_timing: bool = True,
     coupled: bool = True,
 ) -> tuple[subprocess.Popen[str], str]:
-    """Run ``cadel emulate`` in its own process; return the process and its port.
+    """Run an emulator in its own process (:func:`serve`); return the process and its port.
 
     An emulator in another process is what a host program meets on a real bus: it
     keeps running (and its servos' bus watchdogs keep counting) when the host process
     dies, and it does not share the host's interpreter lock.  Stop it with
-    ``proc.terminate()``.
+    ``proc.send_signal(signal.SIGINT)`` or ``proc.terminate()``.
 
     Raises
     ------
     BusError
         If the emulator does not print a pseudo-terminal path.
     """
-    cmd = [sys.executable, "-m", "cadel.cli.main", "emulate", "--ids", ",".join(map(str, ids)),
-           "--baud", str(int(baud))]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cadel.hardware.emulator",
+        "--ids",
+        ",".join(map(str, ids)),
+        "--baud",
+        str(int(baud)),
+    ]
     if wire_timing:
         cmd.append("--wire-timing")
     if coupled:
         cmd.append("--coupled")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     # stderr goes to a file, not a pipe nobody reads (a full pipe would block it)
-    err = tempfile.TemporaryFile(mode="w+")
+    err = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 - the child's stderr, open while it runs
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
     port = proc.stdout.readline().strip() if proc.stdout is not None else ""
     if not port.startswith("/dev/"):
         proc.kill()
         proc.wait()
         err.seek(0)
-        raise BusError(f"cadel emulate printed no port (got {port!r}): {err.read().strip()}")
+        raise BusError(f"the emulator process printed no port (got {port!r}): {err.read().strip()}")
     return proc, port
+
+
+def serve(emulator: Emulator, announce: Callable[[str], None] = print) -> None:
+    """Start ``emulator``, announce its port and run it until SIGINT or SIGTERM.
+
+    Both signals are handled explicitly: a process started from a shell's background job
+    inherits SIGINT as *ignored*, and an emulator that ignores Ctrl-C is left running.
+    The previous handlers are restored afterwards (main thread only; elsewhere the
+    signals keep their handlers).
+    """
+    import signal
+
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old: dict[signal.Signals, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, stop)
+    try:
+        emulator.start()
+        announce(emulator.port)
+        emulator.run_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emulator.stop()
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    """``python -m cadel.hardware.emulator``: the process :func:`spawn_emulator_process` runs."""
+    import argparse
+
+    ap = argparse.ArgumentParser(
+        prog="python -m cadel.hardware.emulator",
+        description="XL430-W250-T servos on a pty (see cadel emulate)",
+    )
+    ap.add_argument("--ids", default="1,2")
+    ap.add_argument("--baud", type=int, default=1_000_000)
+    ap.add_argument("--wire-timing", action="store_true")
+    ap.add_argument("--coupled", action="store_true")
+    a = ap.parse_args(argv)
+    ids = [int(t) for t in a.ids.split(",") if t.strip()]
+    serve(
+        Emulator(ids, baud=a.baud, wire_timing=a.wire_timing, coupled=a.coupled),
+        announce=lambda port: print(port, flush=True),
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main())

@@ -13,10 +13,12 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 
+from cadel.kinds import ResponseFault
+
 
 @dataclass
 class _ResponseFault:
-    kind: str  # "drop", "delay" or "corrupt"
+    kind: ResponseFault
     remaining: int
     servo_id: int | None
     delay_s: float = 0.0
@@ -33,12 +35,14 @@ class FaultState:
     _pending: list[_ResponseFault] = field(default_factory=list)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
-    def add(self, kind: str, count: int, servo_id: int | None, delay_s: float = 0.0) -> None:
+    def add(
+        self, kind: ResponseFault | str, count: int, servo_id: int | None, delay_s: float = 0.0
+    ) -> None:
         """Queue ``count`` faults of ``kind`` for the next responses (of ``servo_id``)."""
         if count < 1:
             raise ValueError(f"fault count must be >= 1, got {count}")
         with self._lock:
-            self._pending.append(_ResponseFault(kind, count, servo_id, delay_s))
+            self._pending.append(_ResponseFault(ResponseFault(kind), count, servo_id, delay_s))
 
     def clear(self) -> None:
         """Remove every pending response fault and un-silence all servos."""

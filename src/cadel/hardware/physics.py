@@ -51,8 +51,15 @@ class PlantPhysics:
         Initial elbow angle of the coupled plant (None: the model's zero angle).
     """
 
-    def __init__(self, model: DeviceModel, n_motors: int, *, coupled: bool,
-                 mount_signs: Sequence[int], elbow_angle_rad: float | None = None) -> None:
+    def __init__(
+        self,
+        model: DeviceModel,
+        n_motors: int,
+        *,
+        coupled: bool,
+        mount_signs: Sequence[int],
+        elbow_angle_rad: float | None = None,
+    ) -> None:
         if len(mount_signs) != n_motors or any(s not in (1, -1) for s in mount_signs):
             raise ConfigError(
                 f"mount_signs must hold {n_motors} values of +1 or -1, got {list(mount_signs)}"
@@ -67,8 +74,11 @@ class PlantPhysics:
         self.n_motors = n_motors
         self.signs = np.asarray(mount_signs, dtype=float)
         self.plant = NonlinearPlant(model, coupled=coupled, n_motors=n_motors)
-        self.x = self.plant.initial_state(batch=1, elbow_angle_rad=elbow_angle_rad) if coupled \
+        self.x = (
+            self.plant.initial_state(batch=1, elbow_angle_rad=elbow_angle_rad)
+            if coupled
             else self.plant.initial_state(batch=1)
+        )
         self._u = np.zeros((1, n_motors))
         # compile (or load from the cache) the plant kernels now, before the emulator
         # answers its first packet: a first-use compile would exceed the SDK's timeout
@@ -102,5 +112,7 @@ class PlantPhysics:
         return self._out.cable_tension_n[0].copy()
 
     def stall_torque_nm(self, supply_voltage_v: float) -> float:
-        """Stall torque of one motor at a supply voltage [N*m] (Present Load full scale)."""
-        return float(self.model.motor.stall_torque_nm(supply_voltage_v * self.model.driver.gain))
+        """Stall torque of one motor at a supply voltage [N*m] (Present Load full scale):
+        the model's :meth:`~cadel.model.plant.DeviceModel.stall_torque_nm`, the one the
+        simulated device scales its Present Load with too."""
+        return self.model.stall_torque_nm(supply_voltage_v)

@@ -44,8 +44,11 @@ class Segment:
 
     def at(self, t_ms: float) -> tuple[float, float, float]:
         tau = min(max(t_ms - self.t0_ms, 0.0), self.duration_ms)
-        return (self.p0 + self.v0 * tau + 0.5 * self.accel * tau * tau,
-                self.v0 + self.accel * tau, self.accel)
+        return (
+            self.p0 + self.v0 * tau + 0.5 * self.accel * tau * tau,
+            self.v0 + self.accel * tau,
+            self.accel,
+        )
 
     @property
     def end_ms(self) -> float:
@@ -87,8 +90,9 @@ class Profile:
         return t_ms < self.end_ms
 
 
-def limits_from_registers(profile_velocity: int, profile_acceleration: int, distance: float,
-                          time_based: bool) -> tuple[float, float]:
+def limits_from_registers(
+    profile_velocity: int, profile_acceleration: int, distance: float, time_based: bool
+) -> tuple[float, float]:
     """``(v_max [tick/ms], a_max [tick/ms^2])`` for a move of ``distance`` ticks.
 
     ``inf`` stands for "no limit" (register value 0).  In time-based mode the limits are
@@ -97,7 +101,11 @@ def limits_from_registers(profile_velocity: int, profile_acceleration: int, dist
     """
     if not time_based:
         v = profile_velocity * TICKS_PER_MS_PER_VELOCITY_UNIT if profile_velocity else math.inf
-        a = profile_acceleration * TICKS_PER_MS2_PER_ACCEL_UNIT if profile_acceleration else math.inf
+        a = (
+            profile_acceleration * TICKS_PER_MS2_PER_ACCEL_UNIT
+            if profile_acceleration
+            else math.inf
+        )
         return v, a
     t3 = float(profile_velocity)
     if t3 <= 0 or distance <= 0:
@@ -148,7 +156,7 @@ def plan(t0_ms: float, p0: float, v0: float, goal: float, v_max: float, a_max: f
     s = abs(dist)
     u = abs(v)  # speed along the direction of travel
     if s == 0 and u == 0:
-        return Profile(tuple(segs), goal, segs and MovingStatusBit.PROFILE_TRIANGULAR or 0)
+        return Profile(tuple(segs), goal, (segs and MovingStatusBit.PROFILE_TRIANGULAR) or 0)
     # peak speed of an accelerate-then-brake move from speed u over s
     v_tri = math.sqrt(max(a * s + 0.5 * u * u, 0.0))
     if v_tri <= v_max:
@@ -184,8 +192,9 @@ def plan_velocity(t0_ms: float, v0: float, goal_velocity: float, a_max: float) -
     return Profile((Segment(t0_ms, dur, 0.0, v0, acc),), 0.0, MovingStatusBit.PROFILE_TRAPEZOIDAL)
 
 
-def velocity_accel_limit(profile_acceleration: int, goal_velocity_ticks_ms: float,
-                         v0: float, time_based: bool) -> float:
+def velocity_accel_limit(
+    profile_acceleration: int, goal_velocity_ticks_ms: float, v0: float, time_based: bool
+) -> float:
     """Acceleration [tick/ms^2] of the velocity-mode ramp (``inf`` = step).
 
     Velocity-based: Profile Acceleration units.  Time-based: the ramp lasts Profile

@@ -18,6 +18,10 @@ Examples
 'ff ff fd 00 01 03 00 01 19 4e'
 >>> decode_status(bytes.fromhex("ff ff fd 00 01 04 00 55 00 a1 0c"))
 StatusPacket(id=1, error=0, params=b'')
+
+Long module: the whole byte layer of Protocol 2.0 (header, stuffing, CRC, every
+instruction's parameter layout, status and fast-status packets, the frame parser), pure
+functions with no state, each tested byte for byte against the e-manual.
 """
 
 from __future__ import annotations
@@ -93,6 +97,7 @@ class PacketError(BusError, ValueError):
 
 # --------------------------------------------------------------------------- CRC
 
+
 def _make_crc_table() -> tuple[int, ...]:
     table = []
     for i in range(256):
@@ -130,6 +135,7 @@ def crc16(data: bytes | bytearray | Iterable[int], crc: int = 0) -> int:
 
 # ----------------------------------------------------------------------- stuffing
 
+
 def stuff(body: bytes) -> bytes:
     """Byte-stuff the INST..last-parameter region: every ``FF FF FD`` gets an extra ``FD``.
 
@@ -153,14 +159,21 @@ def unstuff(body: bytes) -> bytes:
     while i < n:
         b = body[i]
         out.append(b)
-        if b == 0xFD and len(out) >= 3 and out[-2] == 0xFF and out[-3] == 0xFF and i + 1 < n \
-                and body[i + 1] == 0xFD:
+        if (
+            b == 0xFD
+            and len(out) >= 3
+            and out[-2] == 0xFF
+            and out[-3] == 0xFF
+            and i + 1 < n
+            and body[i + 1] == 0xFD
+        ):
             i += 1  # skip the stuffed FD
         i += 1
     return bytes(out)
 
 
 # ------------------------------------------------------------------------ packets
+
 
 def _check_id(dxl_id: int, *, allow_broadcast: bool) -> None:
     ok = 0 <= dxl_id <= MAX_ID or (allow_broadcast and dxl_id == BROADCAST_ID)
@@ -313,6 +326,7 @@ def decode_status(raw: bytes) -> StatusPacket:
 
 # ------------------------------------------------------------- fast read responses
 
+
 @dataclass(frozen=True)
 class FastStatusBlock:
     """One servo's block of a Fast Sync/Bulk Read response: ``[ERR, ID, data, CRC]``."""
@@ -357,13 +371,14 @@ def decode_fast_status(raw: bytes, data_lengths: Sequence[int]) -> list[FastStat
     blocks = []
     i = 1
     for k, n in enumerate(data_lengths):
-        err, bid, data = body[i], body[i + 1], body[i + 2:i + 2 + n]
+        err, bid, data = body[i], body[i + 1], body[i + 2 : i + 2 + n]
         blocks.append(FastStatusBlock(bid, err, data))
         i += n + 2 + (2 if k < len(data_lengths) - 1 else 0)
     return blocks
 
 
 # ------------------------------------------------------ instruction constructors
+
 
 def _u16(x: int) -> bytes:
     if not 0 <= x <= 0xFFFF:
@@ -418,7 +433,9 @@ def control_table_backup(dxl_id: int, restore: bool = False) -> InstructionPacke
     )
 
 
-def sync_read(address: int, length: int, ids: Sequence[int], *, fast: bool = False) -> InstructionPacket:
+def sync_read(
+    address: int, length: int, ids: Sequence[int], *, fast: bool = False
+) -> InstructionPacket:
     """SYNC READ (0x82) or FAST SYNC READ (0x8A) of the same item from ``ids``."""
     for i in ids:
         _check_id(i, allow_broadcast=False)
@@ -432,7 +449,9 @@ def sync_write(address: int, length: int, data: Sequence[tuple[int, bytes]]) -> 
     for dxl_id, d in data:
         _check_id(dxl_id, allow_broadcast=False)
         if len(d) != length:
-            raise PacketError(f"sync write data for id {dxl_id} must be {length} bytes, got {len(d)}")
+            raise PacketError(
+                f"sync write data for id {dxl_id} must be {length} bytes, got {len(d)}"
+            )
         params += bytes([dxl_id]) + bytes(d)
     return InstructionPacket(BROADCAST_ID, Instruction.SYNC_WRITE, bytes(params))
 
@@ -457,6 +476,7 @@ def bulk_write(items: Sequence[tuple[int, int, bytes]]) -> InstructionPacket:
 
 
 # ------------------------------------------------------------ parameter parsers
+
 
 def _need(params: bytes, n: int, what: str) -> None:
     if len(params) < n:
@@ -489,9 +509,11 @@ def parse_sync_write(params: bytes) -> tuple[int, int, list[tuple[int, bytes]]]:
         raise PacketError(
             f"sync write blocks must be {length + 1} bytes each, got {len(rest)} bytes in all"
         )
-    return address, length, [
-        (rest[i], bytes(rest[i + 1:i + 1 + length])) for i in range(0, len(rest), length + 1)
-    ]
+    return (
+        address,
+        length,
+        [(rest[i], bytes(rest[i + 1 : i + 1 + length])) for i in range(0, len(rest), length + 1)],
+    )
 
 
 def parse_bulk_read(params: bytes) -> list[tuple[int, int, int]]:
@@ -513,15 +535,18 @@ def parse_bulk_write(params: bytes) -> list[tuple[int, int, bytes]]:
         dxl_id = params[i]
         address = params[i + 1] | (params[i + 2] << 8)
         length = params[i + 3] | (params[i + 4] << 8)
-        data = params[i + 5:i + 5 + length]
+        data = params[i + 5 : i + 5 + length]
         if len(data) != length:
-            raise PacketError(f"bulk write block for id {dxl_id} must carry {length} bytes, got {len(data)}")
+            raise PacketError(
+                f"bulk write block for id {dxl_id} must carry {length} bytes, got {len(data)}"
+            )
         out.append((dxl_id, address, bytes(data)))
         i += 5 + length
     return out
 
 
 # -------------------------------------------------------------- stream parser
+
 
 @dataclass
 class FrameParser:
@@ -559,8 +584,13 @@ class FrameParser:
 
     def feed(self, data: bytes, now_s: float | None = None) -> list[bytes]:
         """Add bytes; return the complete frames now available, in order."""
-        if (self.max_gap_s is not None and now_s is not None and self._last_t is not None
-                and self._buf and now_s - self._last_t > self.max_gap_s):
+        if (
+            self.max_gap_s is not None
+            and now_s is not None
+            and self._last_t is not None
+            and self._buf
+            and now_s - self._last_t > self.max_gap_s
+        ):
             self._buf.clear()
         if now_s is not None:
             self._last_t = now_s
@@ -576,7 +606,7 @@ class FrameParser:
                     if len(buf) >= k and bytes(buf[-k:]) == HEADER[:k]:
                         keep = k
                         break
-                del buf[:len(buf) - keep]
+                del buf[: len(buf) - keep]
                 break
             del buf[:start]
             if len(buf) < 7:
@@ -587,8 +617,8 @@ class FrameParser:
                 continue
             if len(buf) < length + 7:
                 break
-            frames.append(bytes(buf[:length + 7]))
-            del buf[:length + 7]
+            frames.append(bytes(buf[: length + 7]))
+            del buf[: length + 7]
         return frames
 
 

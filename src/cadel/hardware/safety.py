@@ -27,7 +27,7 @@ The monitor is pure (no I/O): the session decides how to stop.  A monitor named 
 ``session.safety.disabled_monitors`` is skipped (the schema allows only the ones that
 do not protect the patient directly; the session logs and prints the list at start).
 The start-pose checks of the session (``start-pose``) live in
-:func:`cadel.hardware.session` (they need the settle phase), but share the name list.
+:func:`cadel.session` (they need the settle phase), but share the name list.
 """
 
 from __future__ import annotations
@@ -42,12 +42,14 @@ from cadel.config.schema import MONITOR_NAMES
 from cadel.errors import GeometryError
 from cadel.hardware.device import DeviceState
 from cadel.hardware.xl430 import HardwareErrorBit
+from cadel.kinds import Monitor
 
 FloatArray = NDArray[np.float64]
 
 #: Machine-readable names of the monitors (the ``monitor`` field of a stop in the log);
 #: one list, the schema's (``session.safety.disabled_monitors`` names them).
-MONITORS: tuple[str, ...] = MONITOR_NAMES
+MONITORS: tuple[Monitor, ...] = tuple(Monitor)
+assert tuple(MONITORS) == MONITOR_NAMES  # one list: the schema's names are the enum's
 #: Periods in a row a servo's Present PWM may disagree with the command before it
 #: counts as not obeying.
 DISOBEY_PERIODS = 2
@@ -105,7 +107,7 @@ class SafetyLimits:
     disabled: frozenset[str] = frozenset()
 
     @classmethod
-    def from_scenario(cls, scenario, model, dt_s: float) -> SafetyLimits:  # noqa: ANN001
+    def from_scenario(cls, scenario, model, dt_s: float) -> SafetyLimits:
         """Limits of a scenario's ``[session.safety]`` for a loop of period ``dt_s``."""
         s = scenario.session.safety
         lo, hi = model.range_of_motion_rad
@@ -142,14 +144,26 @@ class SafetyLimits:
 
 @dataclass(frozen=True)
 class Violation:
-    """Why a monitor stopped the session."""
+    """Why a monitor stopped the session.
 
-    monitor: str
+    Attributes
+    ----------
+    monitor : Monitor
+        The monitor (a name from :class:`cadel.kinds.Monitor`; a plain string is
+        converted, an unknown one refused).
+    reason : str
+        One sentence for the operator.
+    """
+
+    monitor: Monitor
     reason: str
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "monitor", Monitor(self.monitor))
 
 
 def _hw_names(bits: int) -> str:
-    names = [b.name.lower().replace("_", " ") for b in HardwareErrorBit if bits & b]
+    names = [str(b.name).lower().replace("_", " ") for b in HardwareErrorBit if bits & b]
     return ", ".join(names) if names else f"0x{bits:02x}"
 
 
@@ -165,7 +179,7 @@ class SafetyMonitor:
         Servo IDs, to name them in reasons.
     """
 
-    def __init__(self, limits: SafetyLimits, geometry, ids) -> None:  # noqa: ANN001
+    def __init__(self, limits: SafetyLimits, geometry, ids) -> None:
         self.limits = limits
         self.geometry = geometry
         self.ids = tuple(ids)
@@ -196,10 +210,10 @@ class SafetyMonitor:
         self._last_failed = True
         n = self.limits.max_failed_transactions
         if port_lost:
-            return Violation("communication", f"communication lost: {message}")
+            return Violation(Monitor.COMMUNICATION, f"communication lost: {message}")
         if self.failed_in_a_row >= n:
             return Violation(
-                "communication",
+                Monitor.COMMUNICATION,
                 f"communication failure: {self.failed_in_a_row} consecutive failed "
                 f"transactions (limit {n}); last: {message}",
             )
@@ -223,14 +237,15 @@ class SafetyMonitor:
         for k, bits in enumerate(state.hardware_error):
             if bits:
                 return Violation(
-                    "hardware-error",
+                    Monitor.HARDWARE_ERROR,
                     f"servo {self.ids[k]} reports hardware error 0x{int(bits):02x} "
                     f"({_hw_names(int(bits))}); alert set, its torque is off",
                 )
         for k, tripped in enumerate(state.watchdog_tripped):
             if tripped:
                 return Violation(
-                    "watchdog", f"servo {self.ids[k]} bus watchdog tripped (the host fell silent)"
+                    Monitor.WATCHDOG,
+                    f"servo {self.ids[k]} bus watchdog tripped (the host fell silent)",
                 )
         v_torque = self._check_torque(state)
         if v_torque is not None:
@@ -241,13 +256,13 @@ class SafetyMonitor:
                 break
             if not vlo <= v <= vhi:
                 return Violation(
-                    "input-voltage",
+                    Monitor.INPUT_VOLTAGE,
                     f"servo {self.ids[k]} input voltage {v:.1f} V is outside [{vlo:g}, {vhi:g}] V",
                 )
         for k, t in enumerate(state.temperature_c):
             if t > lim.max_temperature_c and self._on("temperature"):
                 return Violation(
-                    "temperature",
+                    Monitor.TEMPERATURE,
                     f"servo {self.ids[k]} temperature {t:.0f} degC is above {lim.max_temperature_c:g} degC",
                 )
         pos = state.position_rad
@@ -255,7 +270,7 @@ class SafetyMonitor:
             diff = float(np.max(pos) - np.min(pos))
             if diff > lim.max_disagreement_rad:
                 return Violation(
-                    "disagreement",
+                    Monitor.DISAGREEMENT,
                     f"the motors disagree by {math.degrees(diff):.1f} deg "
                     f"(limit {math.degrees(lim.max_disagreement_rad):g} deg)",
                 )
@@ -263,7 +278,7 @@ class SafetyMonitor:
         lo, hi = lim.range_rad
         if not lo <= alpha <= hi:
             return Violation(
-                "range-of-motion",
+                Monitor.RANGE_OF_MOTION,
                 f"elbow angle {math.degrees(alpha):.1f} deg is outside the allowed range "
                 f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg",
             )
@@ -271,20 +286,20 @@ class SafetyMonitor:
         speed = abs(float(np.mean(state.velocity_rad_s)) / float(J))
         if speed > lim.max_elbow_speed_rad_s and self._on("speed"):
             return Violation(
-                "speed",
+                Monitor.SPEED,
                 f"elbow speed {math.degrees(speed):.1f} deg/s is above the limit "
                 f"{math.degrees(lim.max_elbow_speed_rad_s):.1f} deg/s",
             )
         err = abs(alpha_ref - alpha)
         if err > lim.max_tracking_error_rad and self._on("tracking-error"):
             return Violation(
-                "tracking-error",
+                Monitor.TRACKING_ERROR,
                 f"elbow tracking error {math.degrees(err):.2f} deg is above "
                 f"{math.degrees(lim.max_tracking_error_rad):g} deg",
             )
         if period_s > lim.max_period_s and not after_failure and self._on("overrun"):
             return Violation(
-                "overrun",
+                Monitor.OVERRUN,
                 f"control-loop overrun: a period of {1e3 * period_s:.1f} ms exceeds "
                 f"{1e3 * lim.max_period_s:.1f} ms",
             )
@@ -299,7 +314,7 @@ class SafetyMonitor:
             for k, on in enumerate(te):
                 if not on:
                     return Violation(
-                        "torque",
+                        Monitor.TORQUE,
                         f"servo {self.ids[k]} dropped its torque mid-motion (Torque Enable reads 0, "
                         "no hardware error): it no longer drives its cable",
                     )
@@ -314,7 +329,7 @@ class SafetyMonitor:
             if self._disobey[k] >= DISOBEY_PERIODS:
                 want = self._commands[-1][k]
                 return Violation(
-                    "torque",
+                    Monitor.TORQUE,
                     f"servo {self.ids[k]} does not obey: Present PWM {100 * duty[k]:.1f} % of duty "
                     f"against {100 * want:.1f} % commanded for {int(self._disobey[k])} periods "
                     "(a dead output stage or a lost torque)",
@@ -333,7 +348,7 @@ class SafetyMonitor:
         for k in range(len(duty)):
             if self._disobey[k] >= DISOBEY_PERIODS:
                 return Violation(
-                    "torque",
+                    Monitor.TORQUE,
                     f"servo {self.ids[k]} does not drive: Present PWM 0 for {int(self._disobey[k])} "
                     f"periods while servo {self.ids[int(np.argmax(a))]} drives at "
                     f"{100 * float(np.max(a)):.0f} % of duty (a dead output stage)",

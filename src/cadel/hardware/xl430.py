@@ -6,6 +6,9 @@ Every row comes from the fact sheet ``../shared/reference/xl430-protocol2.md`` s
 (load, voltage, temperature, profile units, controller gains) are defined here, so every
 factor is written once.
 
+Long module: the control table is data, one row per register (the formatter writes each
+row's fields on their own lines), kept in one file beside the codecs that read it.
+
 Examples
 --------
 >>> ITEMS["present_position"].address, ITEMS["present_position"].size
@@ -35,8 +38,14 @@ TABLE_SIZE = 662
 GEAR_RATIO = 258.5
 #: Baud rate for each value of Baud Rate(8) (EM X-series baud include, XMAN).
 BAUD_RATES: dict[int, int] = {
-    0: 9_600, 1: 57_600, 2: 115_200, 3: 1_000_000,
-    4: 2_000_000, 5: 3_000_000, 6: 4_000_000, 7: 4_500_000,
+    0: 9_600,
+    1: 57_600,
+    2: 115_200,
+    3: 1_000_000,
+    4: 2_000_000,
+    5: 3_000_000,
+    6: 4_000_000,
+    7: 4_500_000,
 }
 #: Seconds per Return Delay Time unit.
 RETURN_DELAY_S_PER_UNIT = 2e-6
@@ -147,11 +156,21 @@ class ControlItem:
         return self.access is Access.RW
 
 
-def _i(name: str, address: int, size: int, access: str, default: int | None,
-       minimum: int | None, maximum: int | None, unit: str = "", signed: bool = False) -> ControlItem:
+def _i(
+    name: str,
+    address: int,
+    size: int,
+    access: str,
+    default: int | None,
+    minimum: int | None,
+    maximum: int | None,
+    unit: str = "",
+    signed: bool = False,
+) -> ControlItem:
     area = Area.EEPROM if address < 64 else Area.RAM
-    return ControlItem(name, address, size, Access(access), area, default, minimum, maximum,
-                       unit, signed)
+    return ControlItem(
+        name, address, size, Access(access), area, default, minimum, maximum, unit, signed
+    )
 
 
 _BASE_ITEMS: tuple[ControlItem, ...] = (
@@ -261,6 +280,7 @@ def items_in(address: int, length: int) -> Iterator[ControlItem]:
 
 
 # -------------------------------------------------------------- integer coding
+
 
 def to_signed(value: int, size: int) -> int:
     """Interpret an unsigned ``size``-byte register value as two's complement.
@@ -383,7 +403,9 @@ def gain_from_table(name: str, value: int) -> float:
     try:
         return value / GAIN_DIVISORS[name]
     except KeyError as err:
-        raise ConfigError(f"gain name must be one of {sorted(GAIN_DIVISORS)}, got {name!r}") from err
+        raise ConfigError(
+            f"gain name must be one of {sorted(GAIN_DIVISORS)}, got {name!r}"
+        ) from err
 
 
 def gain_to_table(name: str, gain: float) -> int:
@@ -391,7 +413,9 @@ def gain_to_table(name: str, gain: float) -> int:
     try:
         return int(round(gain * GAIN_DIVISORS[name]))
     except KeyError as err:
-        raise ConfigError(f"gain name must be one of {sorted(GAIN_DIVISORS)}, got {name!r}") from err
+        raise ConfigError(
+            f"gain name must be one of {sorted(GAIN_DIVISORS)}, got {name!r}"
+        ) from err
 
 
 def position_p_gain_from_table(value: int) -> float:
@@ -415,7 +439,7 @@ def feedforward_gain_from_table(value: int) -> float:
 
 
 #: Control period the position PID is assumed to run at [s] (not published; the
-#: emulator uses the same 1 ms, :data:`cadel.hardware.servo.CONTROL_PERIOD_S`).
+#: emulator uses the same 1 ms, :data:`cadel.hardware.emulated_servo.CONTROL_PERIOD_S`).
 ASSUMED_PID_PERIOD_S = 0.001
 
 
@@ -461,7 +485,13 @@ class PositionGainConversion:
         t = self.period_s
         rows = [
             ("position_p_gain", "K_p", self.kp_v_per_rad, "V/rad", self.kp_v_per_rad * c),
-            ("position_i_gain", "K_i", self.ki_v_per_rad_s, "V/(rad*s)", self.ki_v_per_rad_s * t * c),
+            (
+                "position_i_gain",
+                "K_i",
+                self.ki_v_per_rad_s,
+                "V/(rad*s)",
+                self.ki_v_per_rad_s * t * c,
+            ),
             ("position_d_gain", "K_d", self.kd_v_s_per_rad, "V*s/rad", self.kd_v_s_per_rad * c / t),
         ]
         return [
@@ -471,9 +501,13 @@ class PositionGainConversion:
         ]
 
 
-def position_gains_from_pid(kp_v_per_rad: float, ki_v_per_rad_s: float, kd_v_s_per_rad: float,
-                            supply_voltage_v: float,
-                            period_s: float = ASSUMED_PID_PERIOD_S) -> PositionGainConversion:
+def position_gains_from_pid(
+    kp_v_per_rad: float,
+    ki_v_per_rad_s: float,
+    kd_v_s_per_rad: float,
+    supply_voltage_v: float,
+    period_s: float = ASSUMED_PID_PERIOD_S,
+) -> PositionGainConversion:
     """Convert SI PID gains (motor shaft, volts) into Position PID table values.
 
     See :class:`PositionGainConversion` for the equations.
@@ -496,5 +530,11 @@ def position_gains_from_pid(kp_v_per_rad: float, ki_v_per_rad_s: float, kd_v_s_p
         "position_d_gain": kd_v_s_per_rad * c / period_s,
     }
     table = {k: max(0, min(16383, gain_to_table(k, v))) for k, v in internal.items()}
-    return PositionGainConversion(float(kp_v_per_rad), float(ki_v_per_rad_s), float(kd_v_s_per_rad),
-                                  float(supply_voltage_v), float(period_s), table)
+    return PositionGainConversion(
+        float(kp_v_per_rad),
+        float(ki_v_per_rad_s),
+        float(kd_v_s_per_rad),
+        float(supply_voltage_v),
+        float(period_s),
+        table,
+    )

@@ -11,7 +11,12 @@ from __future__ import annotations
 from cadel.model.geometry import CableGeometry
 from cadel.model.linear import LinearPlant, motor_plant
 from cadel.model.load import ForearmLoad
-from cadel.model.motor import DriverParams, MotorParams
+from cadel.model.motor import (
+    DriverParams,
+    MotorParams,
+    coulomb_friction_torque,
+    present_load_fraction,
+)
 from cadel.model.plant import DeviceModel, NonlinearPlant, PlantOutputs
 
 
@@ -31,6 +36,8 @@ __all__ = [
     "MotorParams",
     "NonlinearPlant",
     "PlantOutputs",
+    "coulomb_friction_torque",
     "default_device_model",
     "motor_plant",
+    "present_load_fraction",
 ]

@@ -17,31 +17,54 @@ Parameter vectors (float64):
 ``geo``  = ``[c0, rho, psi, l0, R, cos psi, sin psi]``: the cable geometry of
 :class:`~cadel.model.geometry.CableGeometry` (``l^2 = c0 - 2 rho sin(alpha + psi)``,
 ``theta = (l0 - l)/R``);
-``mot``  = ``[k_t, k_e, R_a, L_a, F_m, I_m, k_drv, T_drv, tau_coulomb, friction_zone]``;
+``mot``  = ``[k_t, k_e, R_a, L_a, F_m, I_m, k_drv, T_drv, tau_c, w_c]``: the motor and
+driver of :class:`~cadel.model.motor.MotorParams` / ``DriverParams``, the Coulomb friction
+``tau_c`` [N*m] and its linear zone ``w_c`` [rad/s] (:func:`coulomb_friction_torque`);
 ``lay``  = ``[n_dof, n_motors, has_driver, has_current, coupled]`` (int64);
-``LD``   = array (4, rows) of ``[m, l_c, I_e, b]`` per row (forearm load of each row).
+``LD``   = array (5, rows) of ``[m, l_c, I_e, b, g]`` per row (forearm load of each row,
+with the local gravity ``g`` of :class:`~cadel.model.load.ForearmLoad`).
+
+Every entry point of :class:`~cadel.model.plant.NonlinearPlant` -- ``step`` (and the
+simulator's loop), ``acceleration``, ``derivatives``, ``outputs`` -- evaluates the forces
+through :func:`forces_lanes` with the same parameter vectors, so they share one law for
+every torque (no entry point gets its own friction zone or its own ``g``).
 
 The exact step blocks (see :meth:`NonlinearPlant.discretise`) come split into the
 entries that do not depend on the inverse inertia, ``c0`` (n_x, n_c), and those that
 do, ``var`` (n_var, 2) indices with their monomial coefficients ``cvar`` (K, n_var).
+
+Long module: every compiled expression of the plant (pose terms, friction, armature,
+forces, the fused predictor-corrector step and their row wrappers) in the one file whose
+hash stamps the numba cache of every kernel that inlines it.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
-GRAVITY = 9.80665
+from cadel._jit import njit
+
 # error_model "numpy": a division by zero gives inf/NaN (caught by the loop's divergence
 # check) instead of raising, and removes a branch from every division.
 _NB = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 # Small functions are inlined into their callers: a call between compiled functions
-# passes every array by reference count, which costs more than the arithmetic here.
-_INL = {**_NB, "inline": "always"}
+# passes every array argument, which costs more than the arithmetic here.  The two large
+# kernels (forces_lanes, step_lanes: over 300 Numba IR statements) are compiled once and
+# called instead: inlined, each caller got its own copy (forces_lanes three times in the
+# simulator's loop), which doubled the first compilation (first `cadel simulate` 27 -> 15 s
+# of CPU, `cadel emulate` 14 -> 8.5 s) for +10 ms per 50 s single run (26 -> 36 ms; a batch
+# of 512 unchanged).  The results are bit-identical either way (no fast-math).
+_INL = {
+    **_NB,
+    "inline": lambda expr, caller, callee: (
+        sum(len(block.body) for block in callee.blocks.values()) < 300
+    ),
+}
 
-@numba.njit(**_INL)
+
+@njit(**_INL)
 def _sine(theta: float, c0: float, i2rho: float, l0: float, R: float) -> tuple[float, float]:
     """Cable length ``l = l0 - R theta`` and ``sin(alpha + psi) = (c0 - l^2) / (2 rho)``
     (``i2rho = 1 / (2 rho)``), clipped to [-1, 1]."""
@@ -50,17 +73,24 @@ def _sine(theta: float, c0: float, i2rho: float, l0: float, R: float) -> tuple[f
     return l, min(max(s, -1.0), 1.0)
 
 
-@numba.njit(**_INL)
+@njit(**_INL)
 def elbow_from_motor(theta: float, geo: np.ndarray) -> float:
     """Elbow angle of a motor angle (closed form on the monotone branch)."""
     _, s = _sine(theta, geo[0], 0.5 / geo[1], geo[3], geo[4])
     return math.asin(s) - geo[2]
 
 
-@numba.njit(**_INL)
+@njit(**_INL)
 def pose_terms(
-    theta: float, c0: float, rho: float, i2rho: float, l0: float, R: float, iR: float,
-    cpsi: float, spsi: float,
+    theta: float,
+    c0: float,
+    rho: float,
+    i2rho: float,
+    l0: float,
+    R: float,
+    iR: float,
+    cpsi: float,
+    spsi: float,
 ) -> tuple[float, float, float]:
     """``(J, dJ/dalpha, cos alpha)`` at a motor angle, with one square root.
 
@@ -79,7 +109,73 @@ def pose_terms(
     return -l1 * iR, -l2 * iR, c * cpsi + s * spsi
 
 
-@numba.njit(**_INL)
+#: Default linear zone of the Coulomb friction, ``w_c`` [rad/s] of the output shaft
+#: (see :func:`coulomb_friction_torque` for the choice).
+COULOMB_ZONE_RAD_S = 0.05
+#: Largest ``h tau_c / (w_c I_m)`` a plant step ``h`` may have: the linear zone is
+#: integrated explicitly (in ``N``), stable with this margin (see :func:`coulomb_friction_torque`).
+COULOMB_STEP_LIMIT = 0.5
+
+
+@njit(**_INL)
+def coulomb_friction_torque(speed_rad_s: float, coulomb_nm: float, zone_rad_s: float) -> float:
+    """Coulomb (dry) friction torque of one output shaft [N*m]: the one law of cadel.
+
+    ``tau_f = -tau_c * clip(omega / w_c, -1, 1)``: the dry friction ``-tau_c sign(omega)``
+    with a linear zone of half-width ``w_c`` around standstill (a viscous regularisation,
+    Karnopp-style without the stiction state).
+
+    Parameters
+    ----------
+    speed_rad_s : float
+        Output-shaft speed ``omega`` [rad/s].
+    coulomb_nm : float
+        ``tau_c`` [N*m], >= 0 (``DeviceModel.coulomb_friction_nm``).
+    zone_rad_s : float
+        ``w_c`` [rad/s], > 0 (``DeviceModel.coulomb_zone_rad_s``, default
+        :data:`COULOMB_ZONE_RAD_S` = 0.05 rad/s).
+
+    Notes
+    -----
+    Why a zone of 0.05 rad/s (0.48 rpm at the output shaft):
+
+    * it is a property of the model, not of the integrator: every entry point (the
+      step, the continuous right-hand side a reference solver integrates, the outputs)
+      uses the same ODE, and halving the step converges to it (a zone that shrank with
+      the step, as cadel had, gives every step size its own ODE);
+    * it is about two Present Velocity units of the XL430 (0.229 rpm = 0.024 rad/s each):
+      the servo reads a shaft inside the zone as at most 2 units, so hardly anything it
+      measures tells this law from the ideal ``sign``; and it is under 2 % of the motor
+      speeds of a therapy motion (about 3 rad/s at the default trajectory's peak);
+    * inside the zone the friction acts as a damping ``tau_c / w_c`` per motor that the
+      step treats explicitly (in ``N``), so a step ``h`` must keep
+      ``r = h tau_c / (w_c I_m)`` small (``I_m`` bounds the inertia per motor from
+      below).  The simulator's multistep ETD2 stops settling to rest at about ``r = 1``
+      (a speed left creeping inside the zone; the lone predictor-corrector step of
+      :meth:`~cadel.model.plant.NonlinearPlant.step` holds to ``r = 2``), so the limit is
+      ``r <= 1/2`` (:data:`COULOMB_STEP_LIMIT`; the old step-dependent zone
+      ``2 tau_c h / I`` gave a lone motor the same 1/2).  At the simulator's and the
+      emulator's 1 ms step this allows ``tau_c`` up to 0.05 N*m (``I_m`` = 2.0e-3
+      kg*m^2), above the dry friction reported for a servo of this class (0.013 N*m for
+      the XL330, Rhoban BAM, in ``xl430-protocol2.md``);
+      :meth:`~cadel.model.plant.NonlinearPlant.kernel_args` refuses a longer step with a
+      sentence that says so.
+    """
+    return -coulomb_nm * min(max(speed_rad_s / zone_rad_s, -1.0), 1.0)
+
+
+@njit(**_NB)
+def coulomb_friction_array(
+    speed_rad_s: np.ndarray, coulomb_nm: float, zone_rad_s: float
+) -> np.ndarray:
+    """:func:`coulomb_friction_torque` of every element of a 1-D array of speeds."""
+    out = np.empty(speed_rad_s.shape[0])
+    for k in range(speed_rad_s.shape[0]):
+        out[k] = coulomb_friction_torque(speed_rad_s[k], coulomb_nm, zone_rad_s)
+    return out
+
+
+@njit(**_INL)
 def armature_lanes(
     X: np.ndarray, U: np.ndarray, i: int, mot: np.ndarray, lay: np.ndarray, T: np.ndarray
 ) -> None:
@@ -107,10 +203,16 @@ def armature_lanes(
             T[1, r] = (T[0, r] - ke * X[iw, r]) * ira
 
 
-@numba.njit(**_INL)
+@njit(**_INL)
 def forces_lanes(
-    X: np.ndarray, U: np.ndarray, geo: np.ndarray, mot: np.ndarray, lay: np.ndarray,
-    LD: np.ndarray, F: np.ndarray, T: np.ndarray,
+    X: np.ndarray,
+    U: np.ndarray,
+    geo: np.ndarray,
+    mot: np.ndarray,
+    lay: np.ndarray,
+    LD: np.ndarray,
+    F: np.ndarray,
+    T: np.ndarray,
 ) -> None:
     """Torques, inverse inertia and Jacobian of every row into ``F``, shape
     (4 n_dof + 2, rows): the linear motor torque, every other torque, the inverse
@@ -118,21 +220,21 @@ def forces_lanes(
     ``J = dtheta/dalpha`` and ``1/J`` (NaN when uncoupled).  ``T`` (2, rows) is scratch."""
     nd, n_mot, coupled = lay[0], lay[1], lay[4]
     kt, fm, im = mot[0], mot[4], mot[5]
-    tc, izone = mot[8], 1.0 / mot[9]
+    tc, zone = mot[8], mot[9]
     L = X.shape[1]
     for i in range(n_mot):
         d = 0 if coupled else i
         iw = nd + d
         first = i == 0 or not coupled
         armature_lanes(X, U, i, mot, lay, T)
-        # motor torque k_t i_a - F_m omega, and Coulomb friction with its narrow
-        # linear zone (the first motor of a dof assigns, the others add)
+        # motor torque k_t i_a - F_m omega, and the Coulomb friction of the shaft (the
+        # one law, coulomb_friction_torque; the first motor of a dof assigns, the others add)
         if first:
             for r in range(L):
                 F[d, r] = kt * T[1, r] - fm * X[iw, r]
             if tc > 0.0:
                 for r in range(L):
-                    F[nd + d, r] = -tc * min(max(X[iw, r] * izone, -1.0), 1.0)
+                    F[nd + d, r] = coulomb_friction_torque(X[iw, r], tc, zone)
             else:
                 for r in range(L):
                     F[nd + d, r] = 0.0
@@ -141,7 +243,7 @@ def forces_lanes(
                 F[d, r] += kt * T[1, r] - fm * X[iw, r]
             if tc > 0.0:
                 for r in range(L):
-                    F[nd + d, r] -= tc * min(max(X[iw, r] * izone, -1.0), 1.0)
+                    F[nd + d, r] += coulomb_friction_torque(X[iw, r], tc, zone)
     if not coupled:
         for d in range(nd):
             for r in range(L):
@@ -160,7 +262,7 @@ def forces_lanes(
         ie = LD[2, r]
         iJ = 1.0 / J
         iJ2 = iJ * iJ
-        tau_g = LD[0, r] * GRAVITY * LD[1, r] * cos_a
+        tau_g = LD[0, r] * LD[4, r] * LD[1, r] * cos_a  # m g l_c cos(alpha), errata 4-5
         F[nd, r] += -LD[3, r] * w * iJ2 - tau_g * iJ + ie * Ja * w * w * (iJ2 * iJ2)
         s = 1.0 / (nim + ie * iJ2)
         F[2 * nd, r] = s
@@ -175,10 +277,15 @@ def forces_lanes(
 FUSED_MAX_ROWS = 2
 
 
-@numba.njit(**_INL)
+@njit(**_INL)
 def _predict_fused(
-    X: np.ndarray, U: np.ndarray, N0: np.ndarray, c0: np.ndarray, var: np.ndarray,
-    M: np.ndarray, P: np.ndarray,
+    X: np.ndarray,
+    U: np.ndarray,
+    N0: np.ndarray,
+    c0: np.ndarray,
+    var: np.ndarray,
+    M: np.ndarray,
+    P: np.ndarray,
 ) -> None:
     """``P = B[:, :nv] [X; U; N0]`` row by row (``B`` = ``c0`` + fitted ``M``)."""
     nx, nu, nd = X.shape[0], U.shape[0], N0.shape[0]
@@ -212,9 +319,14 @@ def _predict_fused(
             P[i, r] = acc
 
 
-@numba.njit(**_INL)
+@njit(**_INL)
 def _correct_fused(
-    P: np.ndarray, DN: np.ndarray, c0: np.ndarray, var: np.ndarray, M: np.ndarray, nv: int,
+    P: np.ndarray,
+    DN: np.ndarray,
+    c0: np.ndarray,
+    var: np.ndarray,
+    M: np.ndarray,
+    nv: int,
     OUT: np.ndarray,
 ) -> None:
     """``OUT = P + B[:, nv:] DN`` row by row."""
@@ -236,13 +348,32 @@ def _correct_fused(
             OUT[i, r] = acc
 
 
-@numba.njit(**_INL)
+@njit(**_INL)
 def step_lanes(
-    X: np.ndarray, U: np.ndarray, dt: float, c0: np.ndarray, var: np.ndarray,
-    cvar: np.ndarray, s_mid: float, s_half: float, geo: np.ndarray, mot: np.ndarray,
-    lay: np.ndarray, LD: np.ndarray, refresh: bool, history: bool, OUT: np.ndarray,
-    F: np.ndarray, T: np.ndarray, SM: np.ndarray, M: np.ndarray, P: np.ndarray,
-    N0: np.ndarray, DN: np.ndarray, HA: np.ndarray, HB: np.ndarray,
+    X: np.ndarray,
+    U: np.ndarray,
+    dt: float,
+    c0: np.ndarray,
+    var: np.ndarray,
+    cvar: np.ndarray,
+    s_mid: float,
+    s_half: float,
+    geo: np.ndarray,
+    mot: np.ndarray,
+    lay: np.ndarray,
+    LD: np.ndarray,
+    refresh: bool,
+    history: bool,
+    OUT: np.ndarray,
+    F: np.ndarray,
+    T: np.ndarray,
+    SM: np.ndarray,
+    M: np.ndarray,
+    P: np.ndarray,
+    N0: np.ndarray,
+    DN: np.ndarray,
+    HA: np.ndarray,
+    HB: np.ndarray,
 ) -> None:
     """One exact-linear / ETD2 step of every row (see :meth:`NonlinearPlant.step`).
 
@@ -349,7 +480,9 @@ def step_lanes(
         forces_lanes(P, U, geo, mot, lay, LD, F, T)
         for d in range(nd):
             for r in range(L):
-                DN[d, r] = F[2 * nd + d, r] * (F[d, r] + F[nd + d, r]) - SM[d, r] * F[d, r] - N0[d, r]
+                DN[d, r] = (
+                    F[2 * nd + d, r] * (F[d, r] + F[nd + d, r]) - SM[d, r] * F[d, r] - N0[d, r]
+                )
     if L <= FUSED_MAX_ROWS:
         _correct_fused(P, DN, c0, var, M, nv, OUT)
         return
@@ -369,34 +502,51 @@ def step_lanes(
 
 
 # -- row-major entry points for NonlinearPlant (and the emulator through it) ---------------
-@numba.njit(**_INL)
+@njit(**_INL)
 def load_lanes(load: np.ndarray, lo: int, L: int) -> np.ndarray:
-    """The loads ``[m, l_c, I_e, b]`` of rows ``lo .. lo + L`` as lanes (4, L); one row of
-    ``load`` is shared by every row."""
-    LD = np.empty((4, L))
+    """The loads ``[m, l_c, I_e, b, g]`` of rows ``lo .. lo + L`` as lanes (5, L); one row
+    of ``load`` is shared by every row."""
+    nq = load.shape[1]
+    LD = np.empty((nq, L))
     n_load = load.shape[0]
     for r in range(L):
-        for q in range(4):
+        for q in range(nq):
             LD[q, r] = load[(lo + r) % n_load, q]
     return LD
 
 
-@numba.njit(**_INL)
+@njit(**_INL)
 def step_work(nx: int, nd: int, n_var: int, L: int) -> tuple:
     """The work arrays ``(F, T, SM, M, P, N0, DN, HA, HB)`` of :func:`step_lanes` for
     ``L`` rows (allocated once per run, reused at every step)."""
     e = np.empty
     return (
-        e((4 * nd + 2, L)), e((2, L)), e((nd, L)), e((max(n_var, 1), L)), e((nx, L)),
-        e((nd, L)), e((nd, L)), e((nd, L)), e((nd, L)),
+        e((4 * nd + 2, L)),
+        e((2, L)),
+        e((nd, L)),
+        e((max(n_var, 1), L)),
+        e((nx, L)),
+        e((nd, L)),
+        e((nd, L)),
+        e((nd, L)),
+        e((nd, L)),
     )
 
 
-@numba.njit(**_NB)
+@njit(**_NB)
 def step_rows(
-    X: np.ndarray, U: np.ndarray, dt: float, c0: np.ndarray, var: np.ndarray,
-    cvar: np.ndarray, s_mid: float, s_half: float, geo: np.ndarray, mot: np.ndarray,
-    lay: np.ndarray, load: np.ndarray,
+    X: np.ndarray,
+    U: np.ndarray,
+    dt: float,
+    c0: np.ndarray,
+    var: np.ndarray,
+    cvar: np.ndarray,
+    s_mid: float,
+    s_half: float,
+    geo: np.ndarray,
+    mot: np.ndarray,
+    lay: np.ndarray,
+    load: np.ndarray,
 ) -> np.ndarray:
     """:func:`step_lanes` for row-major ``X`` (rows, n_x), ``U`` (rows, n_motors)."""
     rows, nx = X.shape
@@ -405,14 +555,43 @@ def step_rows(
     OUT = np.empty((nx, rows))
     LD = load_lanes(load, 0, rows)
     F, T, SM, M, P, N0, DN, HA, HB = step_work(nx, lay[0], var.shape[0], rows)
-    step_lanes(Xl, Ul, dt, c0, var, cvar, s_mid, s_half, geo, mot, lay, LD, True, False, OUT,
-               F, T, SM, M, P, N0, DN, HA, HB)
+    step_lanes(
+        Xl,
+        Ul,
+        dt,
+        c0,
+        var,
+        cvar,
+        s_mid,
+        s_half,
+        geo,
+        mot,
+        lay,
+        LD,
+        True,
+        False,
+        OUT,
+        F,
+        T,
+        SM,
+        M,
+        P,
+        N0,
+        DN,
+        HA,
+        HB,
+    )
     return np.ascontiguousarray(OUT.T)
 
 
-@numba.njit(**_NB)
+@njit(**_NB)
 def forces_rows(
-    X: np.ndarray, U: np.ndarray, geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, load: np.ndarray,
+    X: np.ndarray,
+    U: np.ndarray,
+    geo: np.ndarray,
+    mot: np.ndarray,
+    lay: np.ndarray,
+    load: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per row: the full acceleration of each dof, the inverse inertia and the elbow angle."""
     rows = X.shape[0]
@@ -434,7 +613,7 @@ def forces_rows(
     return acc, inv, alpha
 
 
-@numba.njit(**_NB)
+@njit(**_NB)
 def armature_rows(
     X: np.ndarray, U: np.ndarray, mot: np.ndarray, lay: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -172,7 +172,10 @@ class CableGeometry:
             If a length is outside ``[l_min, l_max]`` reachable by this geometry.
         """
         l = np.asarray(cable_length_m, dtype=float)
-        lmin, lmax = math.sqrt(max(self._c0 - 2 * self._rho, 0.0)), math.sqrt(self._c0 + 2 * self._rho)
+        lmin, lmax = (
+            math.sqrt(max(self._c0 - 2 * self._rho, 0.0)),
+            math.sqrt(self._c0 + 2 * self._rho),
+        )
         bad = ~((l >= lmin - 1e-12) & (l <= lmax + 1e-12))
         if np.any(bad):
             v = float(np.atleast_1d(l)[np.atleast_1d(bad)][0])

@@ -5,6 +5,12 @@ Gravity opposes flexion (errata 4 and 5): the elbow torque of the forearm + hand
 elbow (not the forearm length, as thesis eq. 4.1 has it), acting to lower the hand.
 It reaches the motors through the cables (see :class:`cadel.model.plant.DeviceModel`),
 not straight onto the pulley as eq. 4.1 assumes.
+
+``g`` is the *local* gravity, a parameter of the load (:attr:`ForearmLoad.gravity_m_s2`,
+scenario key ``device.gravity_m_s2``, default standard gravity): the forearm's weight is
+the only weight in the model, so every gravity torque -- the design model here, the
+plant's kernels (:mod:`cadel.model._kernels`), the emulator through the plant -- reads
+this one value.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cadel.errors import ConfigError
-from cadel.units import GRAVITY_M_S2
+from cadel.units import EARTH_GRAVITY_RANGE_M_S2, STANDARD_GRAVITY_M_S2
 
 
 @dataclass(frozen=True)
@@ -33,12 +39,16 @@ class ForearmLoad:
         Radius of gyration about the elbow [m]; inertia ``m rho^2``.
     joint_damping_nm_s_per_rad : float
         Passive viscous resistance of the elbow [N*m*s/rad], >= 0.
+    gravity_m_s2 : float
+        Local gravity ``g`` [m/s^2], in :data:`cadel.units.EARTH_GRAVITY_RANGE_M_S2`
+        (9.7 .. 9.9); default standard gravity 9.80665.
     """
 
     mass_kg: float
     com_distance_m: float
     gyration_radius_m: float
     joint_damping_nm_s_per_rad: float = 0.0
+    gravity_m_s2: float = STANDARD_GRAVITY_M_S2
 
     def __post_init__(self) -> None:
         for name, v in (
@@ -55,6 +65,13 @@ class ForearmLoad:
                 "patient.joint_damping_nm_s_per_rad must be a finite number >= 0, "
                 f"got {self.joint_damping_nm_s_per_rad!r}"
             )
+        g_lo, g_hi = EARTH_GRAVITY_RANGE_M_S2
+        if not (math.isfinite(self.gravity_m_s2) and g_lo <= self.gravity_m_s2 <= g_hi):
+            raise ConfigError(
+                f"device.gravity_m_s2 must be the local gravity on Earth, a number in "
+                f"[{g_lo:g}, {g_hi:g}] m/s^2 (standard gravity {STANDARD_GRAVITY_M_S2}), "
+                f"got {self.gravity_m_s2!r}"
+            )
 
     @property
     def inertia_kg_m2(self) -> float:
@@ -64,15 +81,16 @@ class ForearmLoad:
     def gravity_torque(self, elbow_angle_rad: ArrayLike) -> NDArray[np.float64]:
         """Elbow torque of gravity [N*m], positive = opposing flexion (errata 4, 5).
 
-        ``tau_g = m g l_c cos(alpha)``: largest with the forearm horizontal.
+        ``tau_g = m g l_c cos(alpha)`` with ``g`` the local :attr:`gravity_m_s2`: largest
+        with the forearm horizontal.
         """
         a = np.asarray(elbow_angle_rad, dtype=float)
-        return self.mass_kg * GRAVITY_M_S2 * self.com_distance_m * np.cos(a)
+        return self.mass_kg * self.gravity_m_s2 * self.com_distance_m * np.cos(a)
 
     def gravity_torque_slope(self, elbow_angle_rad: ArrayLike) -> NDArray[np.float64]:
         """``d tau_g / d alpha`` [N*m/rad]."""
         a = np.asarray(elbow_angle_rad, dtype=float)
-        return -self.mass_kg * GRAVITY_M_S2 * self.com_distance_m * np.sin(a)
+        return -self.mass_kg * self.gravity_m_s2 * self.com_distance_m * np.sin(a)
 
     def elbow_torque(
         self,

@@ -20,7 +20,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from cadel.errors import ConfigError
+from cadel.model import _kernels
 
 
 def _positive(name: str, value: float, *, allow_zero: bool = False) -> None:
@@ -152,23 +156,36 @@ class MotorParams:
             gear_ratio=gear_ratio,
         )
 
-    # -- derived quantities ------------------------------------------------------------
+    # -- derived quantities (the one derivation: the design model calls these) -----------
     @property
     def damping_nm_s_per_rad(self) -> float:
-        """Total damping with the electrical loop closed, ``F_m + k_t k_e / R_a``."""
-        return self.friction_nm_s_per_rad + (
+        """Total damping of the bare motor with the electrical loop closed,
+        ``F_m + k_t k_e / R_a`` [N*m*s/rad]."""
+        return self.total_damping_nm_s_per_rad()
+
+    def total_damping_nm_s_per_rad(self, load_damping_nm_s_per_rad: float = 0.0) -> float:
+        """``(F_m + b_load) + k_t k_e / R_a`` [N*m*s/rad]: viscous friction, a viscous load
+        on the shaft (e.g. the reflected joint damping ``b / (n J^2)``) and the back-emf
+        through ``R_a`` (errata 2)."""
+        return (self.friction_nm_s_per_rad + load_damping_nm_s_per_rad) + (
             self.torque_constant_nm_per_a * self.back_emf_v_s_per_rad / self.resistance_ohm
         )
 
-    def gain_rad_per_v_s(self, driver: DriverParams | None = None) -> float:
-        """``k_m = k_drv k_t / (R_a F_m + k_t k_e)`` [rad/(V*s)] (errata 2)."""
+    def gain_rad_per_v_s(
+        self, driver: DriverParams | None = None, load_damping_nm_s_per_rad: float = 0.0
+    ) -> float:
+        """``k_m = k_drv k_t / (R_a (F_m + b_load) + k_t k_e)`` [rad/(V*s)] (errata 2)."""
         kdrv = 1.0 if driver is None else driver.gain
-        return kdrv * self.torque_constant_nm_per_a / (self.resistance_ohm * self.damping_nm_s_per_rad)
+        damping = self.total_damping_nm_s_per_rad(load_damping_nm_s_per_rad)
+        return kdrv * self.torque_constant_nm_per_a / (self.resistance_ohm * damping)
 
-    def time_constant_s(self, inertia_kg_m2: float | None = None) -> float:
-        """``T_m = R_a I / (R_a F_m + k_t k_e)`` [s] (errata 2), for the given total inertia."""
+    def time_constant_s(
+        self, inertia_kg_m2: float | None = None, load_damping_nm_s_per_rad: float = 0.0
+    ) -> float:
+        """``T_m = R_a I / (R_a (F_m + b_load) + k_t k_e)`` [s] (errata 2), for the given
+        total inertia (default the motor's own)."""
         inertia = self.inertia_kg_m2 if inertia_kg_m2 is None else inertia_kg_m2
-        return inertia / self.damping_nm_s_per_rad
+        return inertia / self.total_damping_nm_s_per_rad(load_damping_nm_s_per_rad)
 
     def no_load_speed_rad_s(self, voltage_v: float) -> float:
         """Steady speed with no load at an armature voltage [rad/s]."""
@@ -186,3 +203,70 @@ class MotorParams:
     def with_(self, **changes: float) -> MotorParams:
         """A copy with some parameters changed (validated)."""
         return replace(self, **changes)
+
+
+def coulomb_friction_torque(
+    speed_rad_s: ArrayLike,
+    coulomb_friction_nm: float,
+    zone_rad_s: float = _kernels.COULOMB_ZONE_RAD_S,
+) -> NDArray[np.float64] | float:
+    """Coulomb friction torque of output shafts, ``-tau_c clip(omega / w_c, -1, 1)`` [N*m].
+
+    The plant's one friction law (:func:`cadel.model._kernels.coulomb_friction_torque`,
+    where the choice of the linear zone ``w_c`` is explained), for arrays.
+
+    Parameters
+    ----------
+    speed_rad_s : array_like, any shape
+        Output-shaft speeds [rad/s].
+    coulomb_friction_nm : float
+        ``tau_c`` [N*m], >= 0.
+    zone_rad_s : float
+        Half-width ``w_c`` of the linear zone [rad/s], > 0.
+
+    Returns
+    -------
+    ndarray, the shape of ``speed_rad_s`` (a float for a scalar)
+    """
+    _positive("coulomb_friction_nm", float(coulomb_friction_nm), allow_zero=True)
+    _positive("coulomb_zone_rad_s", float(zone_rad_s))
+    w = np.asarray(speed_rad_s, dtype=float)
+    flat = np.ascontiguousarray(w.reshape(-1))
+    out = _kernels.coulomb_friction_array(flat, float(coulomb_friction_nm), float(zone_rad_s))
+    return float(out[0]) if w.ndim == 0 else out.reshape(w.shape)
+
+
+def present_load_fraction(
+    motor_torque_nm: ArrayLike, stall_torque_nm: float
+) -> NDArray[np.float64] | float:
+    """The XL430's Present Load as a signed fraction of full scale, from the motor torque.
+
+    ``clip(tau / C_s, -1, 1)`` with ``C_s`` the stall torque *at the present supply*
+    (:meth:`cadel.model.plant.DeviceModel.stall_torque_nm`).  The register (126) holds
+    this in units of 0.1 %, -1000 .. 1000, positive = CCW load; the XL430 has no current
+    sensor and *infers* it from its output (``xl430-protocol2.md`` §1, "Current
+    sensing"), and its torque maximum scales with the supply voltage (§1, EM-INC
+    ``control_table_goal_velocity``), so full scale is the stall torque the servo can
+    give at the supply it has now, not the datasheet's 12 V value.  The emulator's servo
+    (:mod:`cadel.hardware.emulated_servo`, then quantised by
+    :func:`cadel.hardware.xl430.fraction_to_load`) and ``SimulatedDevice.read`` both
+    call this.
+
+    Parameters
+    ----------
+    motor_torque_nm : array_like
+        Electromagnetic torque ``k_t i_a`` of each motor [N*m], in the frame the load is
+        reported in.
+    stall_torque_nm : float
+        Full scale [N*m]; at no supply (<= 0) the load reads 0.
+
+    Returns
+    -------
+    ndarray, the shape of ``motor_torque_nm`` (a float for a scalar)
+    """
+    tau = np.asarray(motor_torque_nm, dtype=float)
+    if stall_torque_nm > 0.0:
+        frac = np.clip(tau / stall_torque_nm, -1.0, 1.0)
+    else:
+        frac = np.zeros_like(tau)
+    return float(frac) if frac.ndim == 0 else frac

@@ -17,8 +17,21 @@ equation ``I_e alpha'' + b alpha' + tau_g(alpha) = R J sum_i T_i`` and the motor
 
 so each of the ``n`` motors carries ``tau_g/(n J) = m g l_c l R / (n L M)`` of gravity (thesis
 geometry), largest at full extension (errata 5), and the tension of cable ``i`` is
-``T_i = (k_t i_i - F_m theta' - I_m theta'') / R``.  A tension below the pretension means
-the real cable would go slack: it is reported, not simulated.
+``T_i = (k_t i_i - F_m theta' + tau_f(theta') - I_m theta'') / R``.  A tension below the
+pretension means the real cable would go slack: it is reported, not simulated.
+
+One law per effect, whatever the entry point: the Coulomb friction ``tau_f`` of each
+shaft is :func:`cadel.model._kernels.coulomb_friction_torque` (a linear zone
+:attr:`DeviceModel.coulomb_zone_rad_s`, a model parameter, not a function of the
+integration step); the gravity uses the load's local ``g``
+(:attr:`~cadel.model.load.ForearmLoad.gravity_m_s2`); the motor's damping, gain and time
+constant come from :class:`~cadel.model.motor.MotorParams`; the XL430's Present Load is
+:meth:`DeviceModel.present_load`.
+
+Long module: the device's equations in one place on purpose -- the parameters and
+static relations (:class:`DeviceModel`), the linearisation for design and the nonlinear
+plant (:class:`NonlinearPlant`) must not drift apart; the compiled arithmetic is in
+:mod:`cadel.model._kernels`.
 """
 
 from __future__ import annotations
@@ -36,7 +49,12 @@ from cadel.model import _kernels
 from cadel.model.geometry import CableGeometry
 from cadel.model.linear import LinearPlant
 from cadel.model.load import ForearmLoad
-from cadel.model.motor import DriverParams, MotorParams
+from cadel.model.motor import (
+    DriverParams,
+    MotorParams,
+    coulomb_friction_torque,
+    present_load_fraction,
+)
 from cadel.units import deg_to_rad, rpm_to_rad_s
 
 if TYPE_CHECKING:
@@ -75,6 +93,14 @@ class DeviceModel:
         The patient's range of motion of the elbow angle [rad].
     max_speed_rad_s, max_accel_rad_s2 : float
         The patient's limits of elbow speed and acceleration.
+    coulomb_friction_nm : float
+        Dry friction ``tau_c`` of each motor's output shaft [N*m], >= 0 (0 = none).
+    coulomb_zone_rad_s : float
+        Half-width ``w_c`` of the friction's linear zone [rad/s], > 0; default 0.05 rad/s,
+        chosen in :func:`cadel.model._kernels.coulomb_friction_torque`.
+
+    The local gravity is the load's (:attr:`ForearmLoad.gravity_m_s2`, also
+    :attr:`gravity_m_s2` here).
     """
 
     geometry: CableGeometry
@@ -89,8 +115,18 @@ class DeviceModel:
     max_speed_rad_s: float = math.radians(60)
     max_accel_rad_s2: float = math.radians(120)
     coulomb_friction_nm: float = 0.0
+    coulomb_zone_rad_s: float = _kernels.COULOMB_ZONE_RAD_S
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.coulomb_friction_nm) and self.coulomb_friction_nm >= 0):
+            raise ConfigError(
+                "simulation.coulomb_friction_nm must be a finite number >= 0, "
+                f"got {self.coulomb_friction_nm!r}"
+            )
+        if not (math.isfinite(self.coulomb_zone_rad_s) and self.coulomb_zone_rad_s > 0):
+            raise ConfigError(
+                f"coulomb_zone_rad_s must be a finite number > 0, got {self.coulomb_zone_rad_s!r}"
+            )
         if self.n_motors < 1:
             raise ConfigError(f"device.n_motors must be >= 1, got {self.n_motors}")
         if len(self.mount_signs) != self.n_motors:
@@ -140,6 +176,7 @@ class DeviceModel:
             com_distance_m=pat.com_distance_m,
             gyration_radius_m=pat.gyration_radius_m,
             joint_damping_nm_s_per_rad=pat.joint_damping_nm_s_per_rad,
+            gravity_m_s2=dev.gravity_m_s2,
         )
         lo, hi = pat.range_of_motion_deg
         return cls(
@@ -158,8 +195,30 @@ class DeviceModel:
         )
 
     def with_load(self, **changes: float) -> DeviceModel:
-        """A copy with load parameters changed, e.g. ``with_load(mass_kg=1.8)``."""
+        """A copy with load parameters changed, e.g. ``with_load(mass_kg=1.8)`` or
+        ``with_load(gravity_m_s2=9.78)``."""
         return replace(self, load=replace(self.load, **changes))
+
+    @property
+    def gravity_m_s2(self) -> float:
+        """The local gravity every gravity torque of this model uses [m/s^2] (the load's)."""
+        return self.load.gravity_m_s2
+
+    # -- the servo's view ----------------------------------------------------------------
+    def stall_torque_nm(self, supply_voltage_v: float) -> float:
+        """Stall torque of one servo at a supply voltage, ``k_t k_drv V / R_a`` [N*m]: full
+        duty applies ``k_drv V`` to the armature (the full scale of Present Load)."""
+        return float(self.motor.stall_torque_nm(supply_voltage_v * self.driver.gain))
+
+    def present_load(
+        self, motor_torque_nm: ArrayLike, supply_voltage_v: float
+    ) -> FloatArray | float:
+        """Present Load of each servo as a signed fraction of full scale (-1 .. 1).
+
+        The motor torque over :meth:`stall_torque_nm` at the *present* supply, clipped
+        (:func:`cadel.model.motor.present_load_fraction`, where the scaling is cited).
+        """
+        return present_load_fraction(motor_torque_nm, self.stall_torque_nm(supply_voltage_v))
 
     # -- static relations ------------------------------------------------------------
     def reflected_inertia(self, elbow_angle_rad: ArrayLike) -> FloatArray:
@@ -188,12 +247,16 @@ class DeviceModel:
         elbow_accel_rad_s2: ArrayLike = 0.0,
     ) -> FloatArray:
         """Tension each cable needs for a motion, ``tau_elbow / (n |dl/dalpha|)`` [N]."""
-        return self.motor_load_torque(
-            elbow_angle_rad, elbow_speed_rad_s, elbow_accel_rad_s2
-        ) / self.geometry.pulley_radius_m
+        return (
+            self.motor_load_torque(elbow_angle_rad, elbow_speed_rad_s, elbow_accel_rad_s2)
+            / self.geometry.pulley_radius_m
+        )
 
     def motor_kinematics(
-        self, elbow_angle_rad: ArrayLike, elbow_speed_rad_s: ArrayLike, elbow_accel_rad_s2: ArrayLike
+        self,
+        elbow_angle_rad: ArrayLike,
+        elbow_speed_rad_s: ArrayLike,
+        elbow_accel_rad_s2: ArrayLike,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Motor angle, speed and acceleration for an elbow motion (chain rule)."""
         th, J, Ja, _ = self.geometry.motor_angle_derivatives(elbow_angle_rad)
@@ -202,7 +265,10 @@ class DeviceModel:
         return th, J * ad, J * add + Ja * ad * ad
 
     def required_motor_torque(
-        self, elbow_angle_rad: ArrayLike, elbow_speed_rad_s: ArrayLike, elbow_accel_rad_s2: ArrayLike
+        self,
+        elbow_angle_rad: ArrayLike,
+        elbow_speed_rad_s: ArrayLike,
+        elbow_accel_rad_s2: ArrayLike,
     ) -> FloatArray:
         """Torque each motor must produce for a motion, ``I_m theta'' + F_m theta' + R T`` [N*m]."""
         _, thd, thdd = self.motor_kinematics(elbow_angle_rad, elbow_speed_rad_s, elbow_accel_rad_s2)
@@ -214,7 +280,10 @@ class DeviceModel:
         )
 
     def required_voltage(
-        self, elbow_angle_rad: ArrayLike, elbow_speed_rad_s: ArrayLike, elbow_accel_rad_s2: ArrayLike
+        self,
+        elbow_angle_rad: ArrayLike,
+        elbow_speed_rad_s: ArrayLike,
+        elbow_accel_rad_s2: ArrayLike,
     ) -> FloatArray:
         """Command voltage each motor needs for a motion (quasi-static electrical part) [V]."""
         _, thd, _ = self.motor_kinematics(elbow_angle_rad, elbow_speed_rad_s, elbow_accel_rad_s2)
@@ -253,22 +322,28 @@ class DeviceModel:
         include_load : bool
             Include the reflected arm inertia, damping and gravity stiffness.
         """
-        a = self.geometry.zero_elbow_angle_rad if elbow_angle_rad is None else float(elbow_angle_rad)
+        a = (
+            self.geometry.zero_elbow_angle_rad
+            if elbow_angle_rad is None
+            else float(elbow_angle_rad)
+        )
         m = self.motor
-        inertia, fric, stiff = m.inertia_kg_m2, m.friction_nm_s_per_rad, 0.0
+        load_inertia, load_damping, stiff = 0.0, 0.0, 0.0
         if include_load:
-            _, J, Ja, _ = self.geometry.motor_angle_derivatives(a)
-            J, Ja = float(J), float(Ja)
+            _, J_a, Ja_a, _ = self.geometry.motor_angle_derivatives(a)
+            J, Ja = float(J_a), float(Ja_a)
             n = self.n_motors
-            inertia += self.load.inertia_kg_m2 / (n * J * J)
-            fric += self.load.joint_damping_nm_s_per_rad / (n * J * J)
+            # the arm's share reflected to one motor: I_e/(n J^2), b/(n J^2)
+            load_inertia = self.load.inertia_kg_m2 / (n * J * J)
+            load_damping = self.load.joint_damping_nm_s_per_rad / (n * J * J)
             # C_r(alpha) = tau_g / (n J); dC_r/dtheta = (dC_r/dalpha) / J
             tg = float(self.load.gravity_torque(a))
             dtg = float(self.load.gravity_torque_slope(a))
             stiff = ((dtg * J - tg * Ja) / (n * J * J)) / J
-        damping = fric + m.torque_constant_nm_per_a * m.back_emf_v_s_per_rad / m.resistance_ohm
-        km = self.driver.gain * m.torque_constant_nm_per_a / (m.resistance_ohm * damping)
-        tm = inertia / damping
+        inertia = m.inertia_kg_m2 + load_inertia
+        # the motor's own derivation (errata 2), with the reflected joint damping
+        km = m.gain_rad_per_v_s(self.driver, load_damping)
+        tm = m.time_constant_s(inertia, load_damping)
         from cadel.model.linear import motor_plant
 
         return motor_plant(
@@ -279,6 +354,8 @@ class DeviceModel:
             load_stiffness_nm_per_rad=stiff,
             driver_time_constant_s=self.driver.time_constant_s if include_driver else 0.0,
             operating_elbow_angle_rad=a,
+            load_inertia_kg_m2=load_inertia,
+            load_damping_nm_s_per_rad=load_damping,
         )
 
 
@@ -365,12 +442,14 @@ def fit_in_inverse_inertia(
         nodes = np.cos(np.pi * (np.arange(deg + 1) + 0.5) / (deg + 1))
         vals = np.stack([blocks(s_mid + s_half * z) for z in nodes])
         V = np.vander(nodes, deg + 1, increasing=True)
-        coeffs = np.linalg.solve(V, vals.reshape(deg + 1, -1)).reshape((deg + 1,) + vals.shape[1:])
+        coeffs = np.linalg.solve(V, vals.reshape(deg + 1, -1)).reshape((deg + 1, *vals.shape[1:]))
         worst = 0.0
         for z in np.linspace(-1, 1, 7):
             exact = blocks(s_mid + s_half * z)
             approx = np.tensordot(z ** np.arange(deg + 1), coeffs, axes=1)
-            worst = max(worst, float(np.max(np.abs(approx - exact)) / max(1.0, np.max(np.abs(exact)))))
+            worst = max(
+                worst, float(np.max(np.abs(approx - exact)) / max(1.0, np.max(np.abs(exact))))
+            )
         if worst < tol:
             break
     return coeffs, s_mid, s_half
@@ -390,7 +469,6 @@ def split_blocks(coeffs: FloatArray) -> tuple[FloatArray, NDArray[np.int64], Flo
     var = np.ascontiguousarray(np.argwhere(varying).astype(np.int64).reshape(-1, 2))
     cvar = np.ascontiguousarray(coeffs[:, varying]).reshape(coeffs.shape[0], -1)
     return c0, var, cvar
-
 
 
 class NonlinearPlant:
@@ -461,13 +539,7 @@ class NonlinearPlant:
         self._lc = np.array([ld.com_distance_m for ld in loads])
         self._ie = np.array([ld.inertia_kg_m2 for ld in loads])
         self._b = np.array([ld.joint_damping_nm_s_per_rad for ld in loads])
-        # nominal inertia per dof for the exact linear part (first row, at alpha_0)
-        mot_per_dof = self.n_motors if coupled else 1
-        i_nom = mot_per_dof * m.inertia_kg_m2
-        if coupled:
-            _, J0, _, _ = model.geometry.motor_angle_derivatives(model.geometry.zero_elbow_angle_rad)
-            i_nom += float(self._ie[0]) / float(J0) ** 2
-        self._i_nom = i_nom
+        self._g = np.array([ld.gravity_m_s2 for ld in loads])
         self._cache: dict[tuple[float, object], tuple] = {}
         self._params: tuple | None = None
         self._rhs: tuple[FloatArray, FloatArray] | None = None
@@ -515,11 +587,15 @@ class NonlinearPlant:
         x = np.zeros((batch, self.n_states))
         lay = self._lay
         if self.coupled:
-            a = self.model.geometry.zero_elbow_angle_rad if elbow_angle_rad is None else elbow_angle_rad
+            a = (
+                self.model.geometry.zero_elbow_angle_rad
+                if elbow_angle_rad is None
+                else elbow_angle_rad
+            )
             x[:, lay.theta] = float(self.model.geometry.motor_angle(a))
             if hold:
                 m = self.model.motor
-                c_r = self._mass * 9.80665 * self._lc * np.cos(a)
+                c_r = self._mass * self._g * self._lc * np.cos(a)
                 _, J, _, _ = self.model.geometry.motor_angle_derivatives(a)
                 cur = c_r / (self.n_motors * float(J)) / m.torque_constant_nm_per_a
                 cur = np.broadcast_to(cur, (batch,))[:, None]
@@ -612,7 +688,9 @@ class NonlinearPlant:
         _, J, _, _ = m.geometry.motor_angle_derivatives(a)
         # a bound that does not depend on the batch's loads, so that every batch uses the
         # same fit and a row equals its single run bit for bit
-        i_max = mot_per_dof * m.motor.inertia_kg_m2 + MAX_FOREARM_INERTIA_KG_M2 / float(np.min(J)) ** 2
+        i_max = (
+            mot_per_dof * m.motor.inertia_kg_m2 + MAX_FOREARM_INERTIA_KG_M2 / float(np.min(J)) ** 2
+        )
         return 1.0 / i_max, s_hi
 
     def discretise(self, dt_s: float) -> tuple[FloatArray, float, float]:
@@ -636,7 +714,9 @@ class NonlinearPlant:
             c, s_mid, s_half = self._cache[key]
             return c, float(s_mid), float(s_half)
         s_lo, s_hi = self.inv_inertia_range()
-        coeffs, s_mid, s_half = fit_in_inverse_inertia(lambda s: self._exact_blocks(s, dt_s), s_lo, s_hi)
+        coeffs, s_mid, s_half = fit_in_inverse_inertia(
+            lambda s: self._exact_blocks(s, dt_s), s_lo, s_hi
+        )
         self._cache[key] = (coeffs, s_mid, s_half)
         return coeffs, s_mid, s_half
 
@@ -652,20 +732,42 @@ class NonlinearPlant:
     def _kernel_params(self) -> tuple[FloatArray, FloatArray, NDArray[np.int64], FloatArray]:
         if self._params is None:
             g, m, drv = self.model.geometry, self.model.motor, self.model.driver
-            geo = np.array([
-                g._c0, g._rho, g._psi, g.length_at_zero_m, g.pulley_radius_m,
-                math.cos(g._psi), math.sin(g._psi),
-            ])
-            mot = np.array([
-                m.torque_constant_nm_per_a, m.back_emf_v_s_per_rad, m.resistance_ohm,
-                m.inductance_h, m.friction_nm_s_per_rad, m.inertia_kg_m2, drv.gain,
-                drv.time_constant_s, self.model.coulomb_friction_nm, 1e-3,
-            ])
-            lay = np.array([
-                self._lay.n_dof, self.n_motors, int(self._lay.has_driver),
-                int(self._lay.has_current), int(self.coupled),
-            ], dtype=np.int64)
-            load = np.stack([self._mass, self._lc, self._ie, self._b], axis=1)
+            geo = np.array(
+                [
+                    g._c0,
+                    g._rho,
+                    g._psi,
+                    g.length_at_zero_m,
+                    g.pulley_radius_m,
+                    math.cos(g._psi),
+                    math.sin(g._psi),
+                ]
+            )
+            mot = np.array(
+                [
+                    m.torque_constant_nm_per_a,
+                    m.back_emf_v_s_per_rad,
+                    m.resistance_ohm,
+                    m.inductance_h,
+                    m.friction_nm_s_per_rad,
+                    m.inertia_kg_m2,
+                    drv.gain,
+                    drv.time_constant_s,
+                    self.model.coulomb_friction_nm,
+                    self.model.coulomb_zone_rad_s,
+                ]
+            )
+            lay = np.array(
+                [
+                    self._lay.n_dof,
+                    self.n_motors,
+                    int(self._lay.has_driver),
+                    int(self._lay.has_current),
+                    int(self.coupled),
+                ],
+                dtype=np.int64,
+            )
+            load = np.stack([self._mass, self._lc, self._ie, self._b, self._g], axis=1)
             self._params = (geo, mot, lay, np.ascontiguousarray(load))
         return self._params
 
@@ -675,13 +777,40 @@ class NonlinearPlant:
         ``(c0, var, cvar, s_mid, s_half, geo, mot, lay, load)`` for a step of ``dt_s``; the
         simulator's compiled loop calls the same kernel with them.
         """
+        self.check_friction_step(dt_s)
         c0, var, cvar, s_mid, s_half = self._split_blocks(dt_s)
         geo, mot, lay, load = self._kernel_params()
-        mot = mot.copy()
-        # Coulomb friction gets a linear zone narrow enough for the explicit step
-        # (width 2 tau_c h / I), sign(omega) outside it.
-        mot[9] = max(1e-6, 2.0 * self.model.coulomb_friction_nm * dt_s / self._i_nom)
-        return (c0, var, cvar, s_mid, s_half, geo, mot, lay, load)
+        # the same parameter vectors as acceleration() / derivatives() / outputs(): one
+        # friction law (its zone is the model's, not the step's) and one g
+        return (c0, var, cvar, s_mid, s_half, geo, mot.copy(), lay, load)
+
+    def check_friction_step(self, dt_s: float) -> None:
+        """Refuse a plant step too long for the Coulomb friction's linear zone.
+
+        Inside the zone the friction is a damping ``tau_c / w_c`` per motor, integrated
+        explicitly with the rest of ``N``: stable while
+        ``h tau_c / (w_c I_m) <= 1/2`` (:data:`cadel.model._kernels.COULOMB_STEP_LIMIT`;
+        ``I_m`` bounds the inertia per motor from below).  A longer step would leave a
+        spurious creeping speed instead of standstill.
+
+        Raises
+        ------
+        ConfigError
+            If ``dt_s`` exceeds that bound.
+        """
+        tc, w = self.model.coulomb_friction_nm, self.model.coulomb_zone_rad_s
+        if tc <= 0.0:
+            return
+        im = self.model.motor.inertia_kg_m2
+        h_max = _kernels.COULOMB_STEP_LIMIT * w * im / tc
+        if dt_s > h_max * (1.0 + 1e-12):
+            raise ConfigError(
+                f"simulation.coulomb_friction_nm = {tc:g} N*m needs a plant step of at most "
+                f"{h_max * 1e3:.3g} ms (its linear zone of {w:g} rad/s on a motor inertia of "
+                f"{im:.3g} kg*m^2 is integrated explicitly, stable while step * friction / "
+                f"(zone * inertia) <= {_kernels.COULOMB_STEP_LIMIT:g}), got {dt_s * 1e3:.3g} ms; "
+                "raise simulation.plant_substeps or lower the friction"
+            )
 
     def _split_blocks(self, dt_s: float) -> tuple:
         """The fit of :meth:`discretise` split for the kernel: ``(c0, var, cvar, s_mid, s_half)``.
@@ -774,16 +903,20 @@ class NonlinearPlant:
             np.ascontiguousarray(x), np.ascontiguousarray(u), mot, klay
         )
         full = self.acceleration(x, u)
-        alpha = (
-            self.model.geometry.elbow_angle(x[:, lay.theta][:, 0]) if self.coupled else None
-        )
+        alpha = self.model.geometry.elbow_angle(x[:, lay.theta][:, 0]) if self.coupled else None
         idx = lay.dof_of_motor
         th = x[:, lay.theta][:, idx]
         om = x[:, lay.omega][:, idx]
         acc = full[:, idx]
         tau = m.torque_constant_nm_per_a * cur
+        # R T_i = k_t i_i - F_m omega + tau_f(omega) - I_m omega' (the shaft's balance;
+        # tau_f is the kernels' friction law, the same the acceleration used)
         load = tau - m.friction_nm_s_per_rad * om - m.inertia_kg_m2 * acc
-        if self.coupled:
+        if self.model.coulomb_friction_nm > 0.0:
+            load = load + coulomb_friction_torque(
+                om, self.model.coulomb_friction_nm, self.model.coulomb_zone_rad_s
+            )
+        if alpha is not None:  # coupled
             tension = load / self.model.geometry.pulley_radius_m
             _, J, _, _ = self.model.geometry.motor_angle_derivatives(alpha)
             elbow, elbow_speed = alpha, x[:, lay.omega][:, 0] / J
@@ -802,4 +935,3 @@ class NonlinearPlant:
             elbow_angle_rad=np.asarray(elbow, dtype=float),
             elbow_speed_rad_s=np.asarray(elbow_speed, dtype=float),
         )
-

@@ -8,11 +8,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-from cadel.io import atomic_write_bytes  # noqa: E402
+from cadel.io import atomic_write_bytes
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 100) -> Path:
@@ -24,7 +24,7 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 100) -> Path:
     return Path(path)
 
 
-def plan_figures(ref, model) -> dict[str, Figure]:  # noqa: ANN001 - MotorReference, DeviceModel
+def plan_figures(ref, model) -> dict[str, Figure]:
     """Figures of a planned motion: elbow angle, motor angle, cable length, tension and torque."""
     t = ref.t_s
     figs: dict[str, Figure] = {}

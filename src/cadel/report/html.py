@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from cadel import __version__
+from cadel._version import __version__
 from cadel.config.scenario import unit_of
 from cadel.sim.metrics import METRICS
 
@@ -25,6 +25,7 @@ table{border-collapse:collapse;margin:1em 0;font-size:.85em}
 th,td{border:1px solid #ccc;padding:.3em .6em;text-align:right}
 th{background:#f3f3f3} td.l,th.l{text-align:left}
 tr.bad td{background:#fde8e8}
+td.partial{color:#a15c00;font-style:italic} td.ev{white-space:nowrap}
 figure{margin:1.5em 0} figure img{max-width:100%;border:1px solid #ddd}
 figcaption{font-size:.9em;color:#555}
 .note{background:#f6f8fa;border-left:4px solid #888;padding:.6em 1em}
@@ -32,14 +33,61 @@ code{background:#f3f3f3;padding:0 .2em}
 """
 
 KEY_COLUMNS = (
-    "stable", "peak_error_motor_rad", "rms_error_motor_rad", "peak_error_elbow_deg",
-    "rms_error_elbow_deg", "peak_error_after_1s_elbow_deg", "max_reversal_overshoot_elbow_deg",
-    "peak_voltage_v", "saturated_fraction", "min_tension_n", "peak_jerk_elbow_deg_s3",
+    "sampled_stable",
+    "peak_error_motor_rad",
+    "rms_error_motor_rad",
+    "peak_error_elbow_deg",
+    "rms_error_elbow_deg",
+    "peak_error_after_1s_elbow_deg",
+    "max_reversal_overshoot_elbow_deg",
+    "peak_voltage_v",
+    "saturated_fraction",
+    "min_tension_n",
+    "peak_jerk_elbow_deg_s3",
+    "covers_s",
+    "events",
 )
+
+#: Keys that describe the run rather than measure it: never marked as partial.
+_RUN_KEYS = frozenset(
+    {
+        "stable",
+        "sampled_stable",
+        "spectral_radius",
+        "partial",
+        "covers_s",
+        "ended_at_s",
+        "left_range_at_s",
+        "lost_tracking_at_s",
+        "events",
+    }
+)
+
+PARTIAL_NOTE = (
+    "* the run ended before the cycle did (it reached the geometric limit or "
+    "diverged): its metrics cover the time in 'time the metrics cover' only."
+)
+
+
+def is_partial(row: dict[str, Any]) -> bool:
+    """True for a run whose metrics cover a part of the cycle only."""
+    return row.get("partial") is True
+
+
+def is_troubled(row: dict[str, Any]) -> bool:
+    """True for a run that is not a clean therapy cycle: an event, a partial record, an unstable sampled loop."""
+    return (
+        not row.get("stable", True)
+        or row.get("sampled_stable") is False
+        or is_partial(row)
+        or bool(row.get("event_list"))
+    )
 
 
 def fmt(v: Any) -> str:
     """A metric value for a table cell."""
+    if v is None:
+        return "–"
     if isinstance(v, bool):
         return "yes" if v else "NO"
     if isinstance(v, float):
@@ -63,38 +111,78 @@ def _metric_table(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> str:
     )
     body = []
     for r in rows:
-        cls = ' class="bad"' if not r.get("stable", True) else ""
-        cells = "".join(f"<td>{fmt(r.get(k))}</td>" for k in keys)
-        body.append(f"<tr{cls}><td class=l>{html.escape(r['controller'])}</td>"
-                    f"<td class=l>{html.escape(r['method'])}</td>{cells}</tr>")
-    return (f"<table><tr><th class=l>controller</th><th class=l>method</th>{head}</tr>"
-            + "".join(body) + "</table>")
+        cls = ' class="bad"' if is_troubled(r) else ""
+        part = is_partial(r)
+        cells = "".join(
+            f"<td class=partial>{fmt(r.get(k))}*</td>"
+            if part and k not in _RUN_KEYS
+            else f"<td class='l ev'>{_events_cell(r)}</td>"
+            if k == "events"
+            else f"<td>{fmt(r.get(k))}</td>"
+            for k in keys
+        )
+        body.append(
+            f"<tr{cls}><td class=l>{html.escape(r['controller'])}</td>"
+            f"<td class=l>{html.escape(r['method'])}</td>{cells}</tr>"
+        )
+    foot = (
+        f"<p class=note>{html.escape(PARTIAL_NOTE)}</p>" if any(is_partial(r) for r in rows) else ""
+    )
+    return (
+        f"<table><tr><th class=l>controller</th><th class=l>method</th>{head}</tr>"
+        + "".join(body)
+        + "</table>"
+        + foot
+    )
+
+
+def _events_cell(row: dict[str, Any]) -> str:
+    """The events of a row, a few words each (the sentences are in the notes above the table)."""
+    items = row.get("event_list") or ()
+    if not items:
+        return fmt(row.get("events"))
+    return "<br>".join(html.escape(str(e.get("short", e.get("text", "")))) for e in items)
 
 
 def ranking(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Stable runs ordered by peak elbow error (the patient's frame), then RMS."""
-    ok = [r for r in rows if r.get("stable")]
+    """Clean runs ordered by peak elbow error (the patient's frame), then RMS.
+
+    A run is ranked when it completed the cycle tracking (``stable``), its sampled loop
+    is not known to be unstable, and it had no event (left the range of motion, lost
+    tracking, ended early).
+    """
+    ok = [r for r in rows if r.get("stable") and not is_troubled(r)]
     return sorted(ok, key=lambda r: (r["peak_error_elbow_deg"], r["rms_error_elbow_deg"]))
 
 
 def html_report(
     *,
     title: str,
-    scenario,  # noqa: ANN001
+    scenario,
     rows: Sequence[dict[str, Any]],
     figures: Sequence[tuple[str, Path]],
     designs: Sequence[Any] = (),
-    trajectory=None,  # noqa: ANN001
+    trajectory=None,
     notes: Sequence[str] = (),
+    analyses: Sequence[Any] | None = None,
 ) -> str:
-    """The report as one HTML string."""
-    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    """The report as one HTML string.
+
+    ``analyses`` (one :class:`~cadel.control.analysis.DesignAnalysis` per design, with
+    its sampled loop) fill the design table; without them each design is analysed on
+    its own plant with no measurement delay.
+    """
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     parts = [
         "<!DOCTYPE html><html lang=en><head><meta charset=utf-8>",
         f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
         f"<h1>{html.escape(title)}</h1>",
         f"<p>scenario <code>{html.escape(scenario.source)}</code>"
-        + (f" with overrides <code>{html.escape(', '.join(scenario.overrides))}</code>" if scenario.overrides else "")
+        + (
+            f" with overrides <code>{html.escape(', '.join(scenario.overrides))}</code>"
+            if scenario.overrides
+            else ""
+        )
         + f"; cadel {__version__}; {now}"
         + (f"; cycle {trajectory.duration_s:g} s" if trajectory is not None else "")
         + "</p>",
@@ -112,32 +200,62 @@ def html_report(
             + ", ".join(html.escape(r["controller"]) for r in best)
             + ".</p>"
         )
-    unstable = [r["controller"] for r in rows if not r.get("stable")]
-    if unstable:
-        parts.append("<p class=note>Unstable or lost tracking: " + html.escape(", ".join(unstable)) + "</p>")
-    parts.append("<h2>Metrics</h2><p>Errors are reference − actual; the motor frame is the "
-                 "output shaft (winding positive), the elbow frame the forearm angle.</p>")
+    sampled_bad = [
+        f"{r['controller']} (spectral radius {fmt(r.get('spectral_radius'))})"
+        for r in rows
+        if r.get("sampled_stable") is False
+    ]
+    if sampled_bad:
+        parts.append(
+            "<p class=note>Sampled loop unstable (the linear loop as it runs, at the "
+            "controller's rate): " + html.escape(", ".join(sampled_bad)) + "</p>"
+        )
+    evented = [f"{r['controller']}: {r['events']}" for r in rows if r.get("event_list")]
+    if evented:
+        parts.append(
+            "<p class=note>Events: " + "<br>".join(html.escape(e) for e in evented) + "</p>"
+        )
+    ended = [r["controller"] for r in rows if is_partial(r)]
+    if ended:
+        parts.append(
+            "<p class=note>Ended before the cycle did (metrics and figures cover the part "
+            "before only): " + html.escape(", ".join(ended)) + "</p>"
+        )
+    parts.append(
+        "<h2>Metrics</h2><p>Errors are reference − actual; the motor frame is the "
+        "output shaft (winding positive), the elbow frame the forearm angle.</p>"
+    )
     parts.append(_metric_table(rows, KEY_COLUMNS))
     parts.append("<details><summary>all metrics</summary>")
     parts.append(_metric_table(rows, [m.key for m in METRICS]))
     parts.append("</details>")
     if designs:
         parts.append("<h2>Designs</h2>")
-        parts.append(_design_table(designs))
+        parts.append(_design_table(designs, analyses))
     parts.append("<h2>Figures</h2>")
     for caption, path in figures:
-        parts.append(f'<figure><img alt="{html.escape(caption)}" src="{_img(path)}">'
-                     f"<figcaption>{html.escape(caption)}</figcaption></figure>")
-    parts.append("<h2>Scenario</h2><table><tr><th class=l>setting</th><th>value</th><th class=l>unit</th></tr>")
+        parts.append(
+            f'<figure><img alt="{html.escape(caption)}" src="{_img(path)}">'
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+        )
+    parts.append(
+        "<h2>Scenario</h2><table><tr><th class=l>setting</th><th>value</th><th class=l>unit</th></tr>"
+    )
     for key, value in scenario.flat_items():
-        parts.append(f"<tr><td class=l>{html.escape(key)}</td><td>{fmt(value)}</td>"
-                     f"<td class=l>{html.escape(unit_of(key))}</td></tr>")
+        parts.append(
+            f"<tr><td class=l>{html.escape(key)}</td><td>{fmt(value)}</td>"
+            f"<td class=l>{html.escape(unit_of(key))}</td></tr>"
+        )
     parts.append("</table>")
     if scenario.controllers:
-        parts.append("<h3>controllers</h3><table><tr><th class=l>name</th><th class=l>parameters</th></tr>")
+        parts.append(
+            "<h3>controllers</h3><table><tr><th class=l>name</th><th class=l>parameters</th></tr>"
+        )
         for c in scenario.controllers:
-            params = ", ".join(f"{k} = {v}" for k, v in c.items() if k != "name")
-            parts.append(f"<tr><td class=l>{html.escape(str(c.get('name')))}</td><td class=l>{html.escape(params)}</td></tr>")
+            params = ", ".join(f"{k} = {v}" for k, v in c.as_table().items() if k != "name")
+            parts.append(
+                f"<tr><td class=l>{html.escape(c.name)}</td><td class=l>{html.escape(params)}</td></tr>"
+            )
         parts.append("</table>")
     # a few lines of inline script (no network) that record, once the page has loaded,
     # how many figures decoded: lets a headless-browser test check the report
@@ -151,20 +269,30 @@ def html_report(
     return "\n".join(parts)
 
 
-def _design_table(designs: Sequence[Any]) -> str:
+def _design_table(designs: Sequence[Any], analyses: Sequence[Any] | None = None) -> str:
     from cadel.control.analysis import analyse
 
-    head = "<tr><th class=l>controller</th><th class=l>gains</th><th class=l>closed-loop poles (linear)</th><th>GM [dB]</th><th>PM [deg]</th></tr>"
+    head = (
+        "<tr><th class=l>controller</th><th class=l>gains</th><th class=l>closed-loop poles (linear)</th>"
+        "<th>GM [dB]</th><th>PM [deg]</th><th>sampled loop stable</th><th>spectral radius</th>"
+        "<th>sampled GM [dB]</th><th>sampled PM [deg]</th></tr>"
+    )
     body = []
-    for d in designs:
+    for i, d in enumerate(designs):
         try:
-            r = analyse(d).row()
+            a = analyses[i] if analyses is not None and analyses[i] is not None else analyse(d)
+            r = a.row()
         except Exception as err:  # noqa: BLE001 - a report must not fail on one analysis
-            body.append(f"<tr><td class=l>{html.escape(d.name)}</td><td class=l colspan=4>analysis failed: {html.escape(str(err))}</td></tr>")
+            body.append(
+                f"<tr><td class=l>{html.escape(d.name)}</td><td class=l colspan=8>analysis failed: {html.escape(str(err))}</td></tr>"
+            )
             continue
+        cls = ' class="bad"' if r.get("sampled_stable") is False or not r.get("stable") else ""
         body.append(
-            f"<tr><td class=l>{html.escape(d.name)}</td><td class=l>{html.escape(str(r['gains']))}</td>"
+            f"<tr{cls}><td class=l>{html.escape(d.name)}</td><td class=l>{html.escape(str(r['gains']))}</td>"
             f"<td class=l>{html.escape(str(r['poles']))}</td><td>{fmt(r['gain_margin_db'])}</td>"
-            f"<td>{fmt(r['phase_margin_deg'])}</td></tr>"
+            f"<td>{fmt(r['phase_margin_deg'])}</td><td>{fmt(r.get('sampled_stable'))}</td>"
+            f"<td>{fmt(r.get('spectral_radius'))}</td><td>{fmt(r.get('sampled_gain_margin_db'))}</td>"
+            f"<td>{fmt(r.get('sampled_phase_margin_deg'))}</td></tr>"
         )
     return "<table>" + head + "".join(body) + "</table>"

@@ -55,8 +55,7 @@ def log_scenario(log: SessionLog) -> Scenario:
         model = validate(data)
     except (CadelError, ValueError, TypeError, KeyError) as err:
         raise ConfigError(
-            f"the scenario in the header of {where} cannot be read by this version of cadel: "
-            f"{err}"
+            f"the scenario in the header of {where} cannot be read by this version of cadel: {err}"
         ) from err
     ov = h.get("overrides", ())
     overrides = tuple(str(o) for o in ov) if isinstance(ov, (list, tuple)) else ()
@@ -241,6 +240,7 @@ def session_metrics(log: SessionLog, scenario: Scenario | None = None) -> dict[s
         trajectory=traj,
         accel=accel[ok] if accel is not None else None,
         theta_other=theta2[ok] if theta2 is not None else None,
+        range_of_motion_rad=model.range_of_motion_rad,
     )
 
 
@@ -253,7 +253,7 @@ def simulated_outcome(log: SessionLog, scenario: Scenario | None = None) -> Any:
 
     name = log.header.get("controller") or None
     sc = scenario or simulation_scenario(log)
-    names = [name] if name else [str(sc.controllers[0]["name"])]
+    names = [name] if name else [sc.controllers[0].name]
     _, outcomes = run_scenario(sc, names)
     return outcomes[0]
 

@@ -9,33 +9,43 @@ The rows are cut into chunks (one per core) that run in parallel;
 within a chunk the time loop is outside and every operation is a loop over the chunk's
 rows (see :mod:`cadel.model._kernels`).  Rows never mix, and each goes through the
 same IEEE operations in the same order, so every row equals its single run bit for bit.
+
+Long module: the compiled closed loops (sampled and continuous controller), whose
+helpers must sit in the same module to be inlined into them; the plant's and the
+controller's arithmetic come from :mod:`cadel.model._kernels` and
+:mod:`cadel.control._kernel`.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from cadel._jit import njit
 from cadel.control._kernel import controller_output_lanes, controller_step_lanes
 from cadel.model._kernels import (
-    armature_lanes, elbow_from_motor, forces_lanes, load_lanes, step_lanes, step_work,
+    armature_lanes,
+    elbow_from_motor,
+    forces_lanes,
+    load_lanes,
+    step_lanes,
+    step_work,
 )
 
 #: Columns of the recorded signals, per row and recorded sample.
 RECORD = (
-    "theta",          # motor angle [rad]
-    "omega",          # motor speed [rad/s]
-    "theta_meas",     # measured motor angle (quantised, delayed) [rad]
-    "u",              # saturated command [V]
-    "v",              # unsaturated command [V]
-    "u_arm",          # armature voltage, motor 1 [V]
-    "current",        # armature current, motor 1 [A]
-    "accel",          # motor acceleration [rad/s^2]
-    "alpha",          # elbow angle [rad]
-    "tension_min",    # lowest cable tension over the motors [N]
-    "load_torque",    # cable torque on motor 1's shaft, R T [N*m]
+    "theta",  # motor angle [rad]
+    "omega",  # motor speed [rad/s]
+    "theta_meas",  # measured motor angle (quantised, delayed) [rad]
+    "u",  # saturated command [V]
+    "v",  # unsaturated command [V]
+    "u_arm",  # armature voltage, motor 1 [V]
+    "current",  # armature current, motor 1 [A]
+    "accel",  # motor acceleration [rad/s^2]
+    "alpha",  # elbow angle [rad]
+    "tension_min",  # lowest cable tension over the motors [N]
+    "load_torque",  # cable torque on motor 1's shaft, R T [N*m]
 )
 N_RECORD = len(RECORD)
 
@@ -52,14 +62,14 @@ REFRESH_EVERY = 32
 _NB = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
-@numba.njit(**{**_NB, "inline": "always"})
+@njit(**{**_NB, "inline": "always"})
 def _copy(src: np.ndarray, dst: np.ndarray) -> None:
     for i in range(src.shape[0]):
         for r in range(src.shape[1]):
             dst[i, r] = src[i, r]
 
 
-@numba.njit(**{**_NB, "inline": "always"})
+@njit(**{**_NB, "inline": "always"})
 def _quantise_lanes(
     X: np.ndarray, row: int, step: float, offset: np.ndarray, lo: int, dst: np.ndarray
 ) -> None:
@@ -73,11 +83,24 @@ def _quantise_lanes(
             dst[r] = math.floor((X[row, r] + offset[lo + r]) / step + 0.5) * step - offset[lo + r]
 
 
-@numba.njit(**{**_NB, "inline": "always"})
+@njit(**{**_NB, "inline": "always"})
 def _record(
-    X: np.ndarray, U: np.ndarray, Uo: np.ndarray, Vo: np.ndarray, TM: np.ndarray,
-    alive: np.ndarray, geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, LD: np.ndarray,
-    F: np.ndarray, T: np.ndarray, A: np.ndarray, lo: int, ir: int, rec: np.ndarray,
+    X: np.ndarray,
+    U: np.ndarray,
+    Uo: np.ndarray,
+    Vo: np.ndarray,
+    TM: np.ndarray,
+    alive: np.ndarray,
+    geo: np.ndarray,
+    mot: np.ndarray,
+    lay: np.ndarray,
+    LD: np.ndarray,
+    F: np.ndarray,
+    T: np.ndarray,
+    A: np.ndarray,
+    lo: int,
+    ir: int,
+    rec: np.ndarray,
 ) -> None:
     """Record the live rows of a chunk at one sample from the forces ``F`` of that state;
     ``A`` (6, rows) is scratch."""
@@ -86,7 +109,7 @@ def _record(
     L = X.shape[1]
     for r in range(L):
         A[0, r] = F[2 * nd, r] * (F[0, r] + F[nd, r])  # acceleration
-        A[1, r] = math.inf                              # lowest tension
+        A[1, r] = math.inf  # lowest tension
     for i in range(n_mot):
         armature_lanes(X, U, i, mot, lay, T)
         for r in range(L):
@@ -112,15 +135,37 @@ def _record(
             rec[q, ir, 10] = A[4, r]
 
 
-@numba.njit(**_NB)
+@njit(**_NB)
 def run_chunk(
-    lo: int, hi: int,
-    X0: np.ndarray, ref: np.ndarray, n_steps: int, dt: float, substeps: int,
-    c0: np.ndarray, var: np.ndarray, cvar: np.ndarray, s_mid: float, s_half: float,
-    geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, load: np.ndarray,
-    Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, D: np.ndarray, Ld: np.ndarray, u_max: float,
-    uses_velocity: bool, tick: float, vel_unit: float, enc_offset: np.ndarray,
-    delay: int, record_every: int, rec: np.ndarray,
+    lo: int,
+    hi: int,
+    X0: np.ndarray,
+    ref: np.ndarray,
+    n_steps: int,
+    dt: float,
+    substeps: int,
+    c0: np.ndarray,
+    var: np.ndarray,
+    cvar: np.ndarray,
+    s_mid: float,
+    s_half: float,
+    geo: np.ndarray,
+    mot: np.ndarray,
+    lay: np.ndarray,
+    load: np.ndarray,
+    Ad: np.ndarray,
+    Bd: np.ndarray,
+    C: np.ndarray,
+    D: np.ndarray,
+    Ld: np.ndarray,
+    u_max: float,
+    uses_velocity: bool,
+    tick: float,
+    vel_unit: float,
+    enc_offset: np.ndarray,
+    delay: int,
+    record_every: int,
+    rec: np.ndarray,
 ) -> None:
     """Simulate rows ``lo:hi`` for ``n_steps`` controller samples; fill their ``rec``.
 
@@ -128,8 +173,8 @@ def run_chunk(
     ----------
     lo, hi : the chunk's rows.
     X0 : (rows, n_x) initial plant states.
-    ref : (n_steps, 5) reference ``[theta, dtheta, ddtheta, dddtheta, load_torque]`` at
-        each sample (shared by every row).
+    ref : (n_steps, N_W - 2) reference ``[theta, dtheta, ddtheta, dddtheta, load_torque,
+        dload_torque]`` at each sample (shared by every row): the reference part of ``w``.
     c0, var, cvar, s_mid, s_half, geo, mot, lay, load :
         the plant's kernel arguments (:meth:`NonlinearPlant.kernel_args`).
     Ad, Bd, C, D, Ld, u_max : the controller's (:meth:`LinearController.kernel_args`).
@@ -152,7 +197,7 @@ def run_chunk(
     LD = load_lanes(load, lo, L)
     XC = np.zeros((nc, L))
     XCN = np.empty((nc, L))
-    W = np.zeros((7, L))
+    W = np.zeros((2 + ref.shape[1], L))
     Vo = np.empty(L)
     U = np.empty((nu, L))
     F, T, SM, M, P, N0, DN, HA, HB = step_work(nx, nd, var.shape[0], L)
@@ -174,26 +219,113 @@ def run_chunk(
         for r in range(L):
             buf_om[q, r] = TH[r]
     _sampled_steps(
-        X, XN, LD, XC, XCN, W, Vo, U, U0, TM, TH, F, T, SM, M, P, N0, DN, HA, HB, A, alive,
-        buf_th, buf_om, zero, ref, n_steps, h, substeps, c0, var, cvar, s_mid, s_half, geo, mot, lay,
-        Ad, Bd, C, D, Ld, u_max, uses_velocity, tick, vel_unit, enc_offset, lo, delay,
-        record_every, rec,
+        X,
+        XN,
+        LD,
+        XC,
+        XCN,
+        W,
+        Vo,
+        U,
+        U0,
+        TM,
+        TH,
+        F,
+        T,
+        SM,
+        M,
+        P,
+        N0,
+        DN,
+        HA,
+        HB,
+        A,
+        alive,
+        buf_th,
+        buf_om,
+        zero,
+        ref,
+        n_steps,
+        h,
+        substeps,
+        c0,
+        var,
+        cvar,
+        s_mid,
+        s_half,
+        geo,
+        mot,
+        lay,
+        Ad,
+        Bd,
+        C,
+        D,
+        Ld,
+        u_max,
+        uses_velocity,
+        tick,
+        vel_unit,
+        enc_offset,
+        lo,
+        delay,
+        record_every,
+        rec,
     )
 
 
-@numba.njit(**_NB, _nrt=False)
+@njit(**_NB, _nrt=False)
 def _sampled_steps(
-    X: np.ndarray, XN: np.ndarray, LD: np.ndarray, XC: np.ndarray, XCN: np.ndarray,
-    W: np.ndarray, Vo: np.ndarray, U: np.ndarray, U0: np.ndarray, TM: np.ndarray,
-    TH: np.ndarray, F: np.ndarray, T: np.ndarray, SM: np.ndarray, M: np.ndarray,
-    P: np.ndarray, N0: np.ndarray, DN: np.ndarray, HA: np.ndarray, HB: np.ndarray,
-    A: np.ndarray, alive: np.ndarray, buf_th: np.ndarray, buf_om: np.ndarray,
-    zero: np.ndarray, ref: np.ndarray, n_steps: int, h: float, substeps: int,
-    c0: np.ndarray, var: np.ndarray, cvar: np.ndarray, s_mid: float, s_half: float,
-    geo: np.ndarray, mot: np.ndarray, lay: np.ndarray,
-    Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, D: np.ndarray, Ld: np.ndarray,
-    u_max: float, uses_velocity: bool, tick: float, vel_unit: float, enc_offset: np.ndarray,
-    lo: int, delay: int, record_every: int, rec: np.ndarray,
+    X: np.ndarray,
+    XN: np.ndarray,
+    LD: np.ndarray,
+    XC: np.ndarray,
+    XCN: np.ndarray,
+    W: np.ndarray,
+    Vo: np.ndarray,
+    U: np.ndarray,
+    U0: np.ndarray,
+    TM: np.ndarray,
+    TH: np.ndarray,
+    F: np.ndarray,
+    T: np.ndarray,
+    SM: np.ndarray,
+    M: np.ndarray,
+    P: np.ndarray,
+    N0: np.ndarray,
+    DN: np.ndarray,
+    HA: np.ndarray,
+    HB: np.ndarray,
+    A: np.ndarray,
+    alive: np.ndarray,
+    buf_th: np.ndarray,
+    buf_om: np.ndarray,
+    zero: np.ndarray,
+    ref: np.ndarray,
+    n_steps: int,
+    h: float,
+    substeps: int,
+    c0: np.ndarray,
+    var: np.ndarray,
+    cvar: np.ndarray,
+    s_mid: float,
+    s_half: float,
+    geo: np.ndarray,
+    mot: np.ndarray,
+    lay: np.ndarray,
+    Ad: np.ndarray,
+    Bd: np.ndarray,
+    C: np.ndarray,
+    D: np.ndarray,
+    Ld: np.ndarray,
+    u_max: float,
+    uses_velocity: bool,
+    tick: float,
+    vel_unit: float,
+    enc_offset: np.ndarray,
+    lo: int,
+    delay: int,
+    record_every: int,
+    rec: np.ndarray,
 ) -> None:
     """The time loop of :func:`run_chunk` over arrays it allocated.
 
@@ -228,7 +360,7 @@ def _sampled_steps(
                 _quantise_lanes(X, 1, vel_unit, zero, lo, TH)
                 for r in range(L):
                     W[1, r] = TH[r]
-        for j in range(5):
+        for j in range(ref.shape[1]):
             rj = ref[k, j]
             for r in range(L):
                 W[2 + j, r] = rj
@@ -243,8 +375,32 @@ def _sampled_steps(
             record = sub == 0 and k % record_every == 0 and ir < n_rec
             # the step writes its result over X (it reads X only before writing), except
             # when the start state is still to be recorded
-            step_lanes(X, U, h, c0, var, cvar, s_mid, s_half, geo, mot, lay, LD, refresh, not first,
-                       XN if record else X, F, T, SM, M, P, N0, DN, HA, HB)
+            step_lanes(
+                X,
+                U,
+                h,
+                c0,
+                var,
+                cvar,
+                s_mid,
+                s_half,
+                geo,
+                mot,
+                lay,
+                LD,
+                refresh,
+                not first,
+                XN if record else X,
+                F,
+                T,
+                SM,
+                M,
+                P,
+                N0,
+                DN,
+                HA,
+                HB,
+            )
             if record:
                 if first:
                     # the first step evaluated the forces again at its predicted end
@@ -262,27 +418,44 @@ def _sampled_steps(
             break
 
 
-@numba.njit(**_NB)
+@njit(**_NB)
 def run_continuous_chunk(
-    lo: int, hi: int,
-    Z0: np.ndarray, RV: np.ndarray, RC: np.ndarray, n_steps: int, h: float, nx: int,
-    c0: np.ndarray, var: np.ndarray, cvar: np.ndarray, s_mid: float, s_half: float,
-    geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, load: np.ndarray,
-    C: np.ndarray, D: np.ndarray, u_max: float, uses_velocity: bool,
-    record_every: int, rec: np.ndarray,
+    lo: int,
+    hi: int,
+    Z0: np.ndarray,
+    RV: np.ndarray,
+    RC: np.ndarray,
+    n_steps: int,
+    h: float,
+    nx: int,
+    c0: np.ndarray,
+    var: np.ndarray,
+    cvar: np.ndarray,
+    s_mid: float,
+    s_half: float,
+    geo: np.ndarray,
+    mot: np.ndarray,
+    lay: np.ndarray,
+    load: np.ndarray,
+    C: np.ndarray,
+    D: np.ndarray,
+    u_max: float,
+    uses_velocity: bool,
+    record_every: int,
+    rec: np.ndarray,
 ) -> None:
     """The continuous-controller option: plant and controller states stepped together.
 
     ``Z0`` (rows, n_x + n_c) holds the plant then the controller states.  The closed
     loop's linear part (plant, controller, their connection and the reference entering
-    as a cubic polynomial over each step, Taylor coefficients ``RC`` (n_steps, 20)) is
+    as a cubic polynomial over each step, Taylor coefficients ``RC`` (n_steps, 24)) is
     integrated exactly by the blocks ``c0, var, cvar`` of
     :func:`cadel.sim.continuous.continuous_kernel_args`; the plant's nonlinear terms
     and the saturation (``u - v``, held over a step) by the plant kernel's ETD2, the
-    same :func:`~cadel.model._kernels.step_lanes`.  ``RV`` (n_steps, 5): the reference at
+    same :func:`~cadel.model._kernels.step_lanes`.  ``RV`` (n_steps, 6): the reference at
     each step, for the controller output recorded.
     """
-    rows, nz = Z0.shape
+    _, nz = Z0.shape
     nm = lay[1]
     nd = lay[0]
     nrc = RC.shape[1]
@@ -292,7 +465,7 @@ def run_continuous_chunk(
     ZN = np.empty((nz, L))
     LD = load_lanes(load, lo, L)
     ZC = Z[nx:]
-    W = np.zeros((7, L))
+    W = np.zeros((2 + RV.shape[1], L))
     Uo = np.empty(L)
     Vo = np.empty(L)
     U = np.empty((nu, L))
@@ -302,22 +475,91 @@ def run_continuous_chunk(
     TM = np.empty(L)
     alive = np.ones(L, dtype=np.bool_)
     _continuous_steps(
-        Z, ZN, ZC, LD, W, Uo, Vo, U, UM, F, T, SM, M, P, N0, DN, HA, HB, A, TM, alive,
-        RV, RC, n_steps, h, c0, var, cvar, s_mid, s_half, geo, mot, lay,
-        C, D, u_max, uses_velocity, lo, record_every, rec,
+        Z,
+        ZN,
+        ZC,
+        LD,
+        W,
+        Uo,
+        Vo,
+        U,
+        UM,
+        F,
+        T,
+        SM,
+        M,
+        P,
+        N0,
+        DN,
+        HA,
+        HB,
+        A,
+        TM,
+        alive,
+        RV,
+        RC,
+        n_steps,
+        h,
+        c0,
+        var,
+        cvar,
+        s_mid,
+        s_half,
+        geo,
+        mot,
+        lay,
+        C,
+        D,
+        u_max,
+        uses_velocity,
+        lo,
+        record_every,
+        rec,
     )
 
 
-@numba.njit(**_NB, _nrt=False)
+@njit(**_NB, _nrt=False)
 def _continuous_steps(
-    Z: np.ndarray, ZN: np.ndarray, ZC: np.ndarray, LD: np.ndarray, W: np.ndarray,
-    Uo: np.ndarray, Vo: np.ndarray, U: np.ndarray, UM: np.ndarray, F: np.ndarray,
-    T: np.ndarray, SM: np.ndarray, M: np.ndarray, P: np.ndarray, N0: np.ndarray,
-    DN: np.ndarray, HA: np.ndarray, HB: np.ndarray, A: np.ndarray, TM: np.ndarray,
-    alive: np.ndarray, RV: np.ndarray, RC: np.ndarray, n_steps: int, h: float,
-    c0: np.ndarray, var: np.ndarray, cvar: np.ndarray, s_mid: float, s_half: float,
-    geo: np.ndarray, mot: np.ndarray, lay: np.ndarray, C: np.ndarray, D: np.ndarray,
-    u_max: float, uses_velocity: bool, lo: int, record_every: int, rec: np.ndarray,
+    Z: np.ndarray,
+    ZN: np.ndarray,
+    ZC: np.ndarray,
+    LD: np.ndarray,
+    W: np.ndarray,
+    Uo: np.ndarray,
+    Vo: np.ndarray,
+    U: np.ndarray,
+    UM: np.ndarray,
+    F: np.ndarray,
+    T: np.ndarray,
+    SM: np.ndarray,
+    M: np.ndarray,
+    P: np.ndarray,
+    N0: np.ndarray,
+    DN: np.ndarray,
+    HA: np.ndarray,
+    HB: np.ndarray,
+    A: np.ndarray,
+    TM: np.ndarray,
+    alive: np.ndarray,
+    RV: np.ndarray,
+    RC: np.ndarray,
+    n_steps: int,
+    h: float,
+    c0: np.ndarray,
+    var: np.ndarray,
+    cvar: np.ndarray,
+    s_mid: float,
+    s_half: float,
+    geo: np.ndarray,
+    mot: np.ndarray,
+    lay: np.ndarray,
+    C: np.ndarray,
+    D: np.ndarray,
+    u_max: float,
+    uses_velocity: bool,
+    lo: int,
+    record_every: int,
+    rec: np.ndarray,
 ) -> None:
     """The time loop of :func:`run_continuous_chunk` (no reference counting, as
     :func:`_sampled_steps`)."""
@@ -332,7 +574,7 @@ def _continuous_steps(
             W[0, r] = Z[0, r]
             W[1, r] = Z[nd, r] if uses_velocity else 0.0
             TM[r] = Z[0, r]
-        for j in range(5):
+        for j in range(RV.shape[1]):
             rj = RV[k, j]
             for r in range(L):
                 W[2 + j, r] = rj
@@ -347,8 +589,32 @@ def _continuous_steps(
             for r in range(L):
                 UM[i, r] = Uo[r]
         first = k == 0
-        step_lanes(Z, U, h, c0, var, cvar, s_mid, s_half, geo, mot, lay, LD,
-                   k % REFRESH_EVERY == 0, not first, ZN, F, T, SM, M, P, N0, DN, HA, HB)
+        step_lanes(
+            Z,
+            U,
+            h,
+            c0,
+            var,
+            cvar,
+            s_mid,
+            s_half,
+            geo,
+            mot,
+            lay,
+            LD,
+            k % REFRESH_EVERY == 0,
+            not first,
+            ZN,
+            F,
+            T,
+            SM,
+            M,
+            P,
+            N0,
+            DN,
+            HA,
+            HB,
+        )
         if k % record_every == 0 and ir < n_rec:
             if first:
                 forces_lanes(Z, UM, geo, mot, lay, LD, F, T)

@@ -8,7 +8,10 @@ exactly, with
 * the reference entering as the cubic through four neighbouring samples (so a step
   may be much longer than the controller's sample period),
 * the plant's nonlinear terms (gravity, the inertia's variation, friction) to second
-  order by the plant's own kernel (:func:`cadel.model._kernels.step_lanes`),
+  order by the plant's own kernel (:func:`cadel.model._kernels.step_lanes`), with the
+  plant's own parameters (:meth:`NonlinearPlant.kernel_args`: one friction law, one
+  ``g``; with Coulomb friction the step is bounded by
+  :meth:`NonlinearPlant.check_friction_step`),
 * the saturation ``u - v`` held over a step (zero when the command is inside the
   supply, as in every run of the default scenario).
 
@@ -29,9 +32,10 @@ from cadel.model.plant import NonlinearPlant, fit_in_inverse_inertia, split_bloc
 
 FloatArray = NDArray[np.float64]
 
-#: Reference components (``theta, dtheta, ddtheta, dddtheta, load_torque``) and the
-#: Taylor coefficients of their cubic over a step.
-N_REF = 5
+#: Reference components (``theta, dtheta, ddtheta, dddtheta, load_torque, dload_torque``:
+#: the reference part of ``w``, :data:`cadel.control.base.W_LAYOUT` after the two
+#: measurements) and the Taylor coefficients of their cubic over a step.
+N_REF = 6
 N_TAYLOR = 4
 
 
@@ -40,7 +44,7 @@ def closed_loop_matrices(
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """``z' = F z + H r + E (u - v) + G N`` of the closed loop, ``z = [x, x_c]``.
 
-    Returns ``F`` (n_z, n_z), ``H`` (n_z, 5), ``E`` (n_z, 1), ``G`` (n_z, n_dof).
+    Returns ``F`` (n_z, n_z), ``H`` (n_z, N_REF), ``E`` (n_z, 1), ``G`` (n_z, n_dof).
     """
     A, B, G = plant.linear_matrices(inv_inertia)
     nx, nd = A.shape[0], G.shape[1]
@@ -66,7 +70,7 @@ def closed_loop_blocks(
     plant: NonlinearPlant, ctrl: LinearController, inv_inertia: float, h: float
 ) -> FloatArray:
     """Exact step blocks ``[Phi, Psi_0..Psi_3, Gamma_E, Gamma1_G, Gamma2_G/h]`` of the
-    closed loop, shape (n_z, n_z + 20 + 1 + 2 n_dof).
+    closed loop, shape (n_z, n_z + 4 N_REF + 1 + 2 n_dof).
 
     ``z+ = Phi z + sum_m Psi_m c_m + Gamma_E (u - v) + Gamma1_G N0 + Gamma2_G/h dN``
     for a reference ``r(tau) = sum_m c_m tau^m / m!`` and ``N`` linear in time.
@@ -98,8 +102,13 @@ def continuous_kernel_args(plant: NonlinearPlant, ctrl: LinearController, h: flo
             "state (driver.time_constant_s > 0)"
         )
     key = (
-        "closed-loop", float(h), bool(ctrl.uses_velocity),
-        *(np.ascontiguousarray(a, dtype=float).tobytes() for a in (ctrl.A, ctrl.B, ctrl.C, ctrl.D, ctrl.L)),
+        "closed-loop",
+        float(h),
+        bool(ctrl.uses_velocity),
+        *(
+            np.ascontiguousarray(a, dtype=float).tobytes()
+            for a in (ctrl.A, ctrl.B, ctrl.C, ctrl.D, ctrl.L)
+        ),
     )
     cached = plant.cache_get(key)
     if cached is None:
@@ -117,15 +126,15 @@ def reference_taylor(samples: FloatArray, h: float) -> FloatArray:
 
     Parameters
     ----------
-    samples : ndarray, shape (n + 3, 5)
+    samples : ndarray, shape (n + 3, N_REF)
         The reference at ``t = (k - 1) h`` for ``k = 0 .. n + 2``.
     h : float
         Step [s].
 
     Returns
     -------
-    ndarray, shape (n, 20)
-        ``[c_0, c_1, c_2, c_3]`` (5 components each) of step ``k``: the cubic through
+    ndarray, shape (n, 4 N_REF)
+        ``[c_0, c_1, c_2, c_3]`` (N_REF components each) of step ``k``: the cubic through
         the samples at ``t_k - h, t_k, t_k + h, t_k + 2h`` is
         ``sum_m c_m tau^m / m!``.
     """

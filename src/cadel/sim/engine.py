@@ -90,7 +90,9 @@ class SimOptions:
         if self.continuous_step_s is not None and not (
             math.isfinite(self.continuous_step_s) and self.continuous_step_s > 0
         ):
-            raise ConfigError(f"continuous_step_s must be a number > 0, got {self.continuous_step_s!r}")
+            raise ConfigError(
+                f"continuous_step_s must be a number > 0, got {self.continuous_step_s!r}"
+            )
         if not (math.isfinite(self.measurement_delay_s) and self.measurement_delay_s >= 0):
             raise ConfigError(
                 f"simulation.measurement_delay_s must be >= 0, got {self.measurement_delay_s!r}"
@@ -99,13 +101,14 @@ class SimOptions:
     @classmethod
     def from_scenario(cls, scenario: Scenario, **changes: Any) -> SimOptions:
         s = scenario.simulation
-        base = dict(
-            plant_substeps=s.plant_substeps,
-            encoder_quantisation=s.encoder_quantisation,
-            velocity_quantisation=s.velocity_quantisation,
-            measurement_delay_s=s.measurement_delay_s,
-            seed=s.seed,
-        )
+        base: dict[str, Any] = {
+            "plant_substeps": s.plant_substeps,
+            "encoder_quantisation": s.encoder_quantisation,
+            "velocity_quantisation": s.velocity_quantisation,
+            "measurement_delay_s": s.measurement_delay_s,
+            "seed": s.seed,
+            "continuous_controller": s.continuous_controller,
+        }
         base.update(changes)
         return cls(**base)
 
@@ -213,7 +216,17 @@ def simulate(
     t_all = np.arange(n_steps) * dt
     mref = trajectory.motor_reference(ref_model, t_all)
     ref = np.ascontiguousarray(
-        np.stack([mref.theta, mref.dtheta, mref.ddtheta, mref.dddtheta, mref.load_torque], axis=1)
+        np.stack(
+            [
+                mref.theta,
+                mref.dtheta,
+                mref.ddtheta,
+                mref.dddtheta,
+                mref.load_torque,
+                mref.dload_torque,
+            ],
+            axis=1,
+        )
     )
     x0 = plant.initial_state(
         rows, elbow_angle_rad=trajectory.start_angle_rad, hold=opts.start == "hold"
@@ -229,21 +242,48 @@ def simulate(
     c0, var, cvar, s_mid, s_half, geo, mot, lay, load = plant.kernel_args(h)
     Ad, Bd, C, D, Ld, umax = controller.kernel_args()
     args = (
-        np.ascontiguousarray(x0), ref, n_steps, dt, substeps,
-        c0, var, cvar, s_mid, s_half, geo, mot, lay, load,
-        Ad, Bd, C, D, Ld, float(umax),
-        bool(controller.uses_velocity), tick, vel_unit, enc_offset, delay,
-        record_every, rec,
+        np.ascontiguousarray(x0),
+        ref,
+        n_steps,
+        dt,
+        substeps,
+        c0,
+        var,
+        cvar,
+        s_mid,
+        s_half,
+        geo,
+        mot,
+        lay,
+        load,
+        Ad,
+        Bd,
+        C,
+        D,
+        Ld,
+        float(umax),
+        bool(controller.uses_velocity),
+        tick,
+        vel_unit,
+        enc_offset,
+        delay,
+        record_every,
+        rec,
     )
     _run_chunks(run_chunk, rows, args)
     idx = np.arange(n_rec) * record_every
     reference = mref if record_every == 1 else _take(mref, idx)
-    return _result(controller, plant, trajectory, opts, t_all[idx], reference, dt, rec)
+    t_rec = np.asarray(t_all[idx], dtype=np.float64)
+    return _result(controller, plant, trajectory, opts, t_rec, reference, dt, rec)
 
 
 def _simulate_continuous(
-    controller: LinearController, plant: NonlinearPlant, trajectory: Trajectory,
-    ref_model: DeviceModel, opts: SimOptions, rows: int,
+    controller: LinearController,
+    plant: NonlinearPlant,
+    trajectory: Trajectory,
+    ref_model: DeviceModel,
+    opts: SimOptions,
+    rows: int,
 ) -> SimResult:
     """The continuous-controller option (see :mod:`cadel.sim.continuous`)."""
     from cadel.sim.continuous import continuous_kernel_args, reference_taylor
@@ -254,7 +294,11 @@ def _simulate_continuous(
             "quantisation and the measurement delay need the sampled loop"
         )
     dt = controller.dt_s
-    h = dt / opts.plant_substeps if opts.continuous_step_s is None else float(opts.continuous_step_s)
+    h = (
+        dt / opts.plant_substeps
+        if opts.continuous_step_s is None
+        else float(opts.continuous_step_s)
+    )
     per_sample = dt / h
     if abs(per_sample - round(per_sample)) < 1e-9 and round(per_sample) >= 1:
         record_every = opts.record_every * int(round(per_sample))
@@ -265,30 +309,60 @@ def _simulate_continuous(
     # the reference at t_k - h .. t_k + 2h of every step (at rest before the start)
     t_ext = np.maximum(np.arange(-1, n_steps + 2) * h, 0.0)
     mref = trajectory.motor_reference(ref_model, t_ext)
-    samples = np.stack([mref.theta, mref.dtheta, mref.ddtheta, mref.dddtheta, mref.load_torque], axis=1)
+    samples = np.stack(
+        [mref.theta, mref.dtheta, mref.ddtheta, mref.dddtheta, mref.load_torque, mref.dload_torque],
+        axis=1,
+    )
     RC = reference_taylor(samples, h)
     RV = np.ascontiguousarray(samples[1:-2])
-    x0 = plant.initial_state(rows, elbow_angle_rad=trajectory.start_angle_rad, hold=opts.start == "hold")
+    x0 = plant.initial_state(
+        rows, elbow_angle_rad=trajectory.start_angle_rad, hold=opts.start == "hold"
+    )
     z0 = np.ascontiguousarray(np.concatenate([x0, np.zeros((rows, controller.n_states))], axis=1))
     n_rec = (n_steps - 1) // record_every + 1
     rec = np.full((rows, n_rec, N_RECORD), np.nan)
     c0, var, cvar, s_mid, s_half = continuous_kernel_args(plant, controller, h)
     _, _, _, _, _, geo, mot, lay, load = plant.kernel_args(h)
     args = (
-        z0, RV, RC, n_steps, h, plant.n_states, c0, var, cvar, s_mid, s_half, geo, mot, lay, load,
-        controller.C, controller.D,
-        float(controller.u_max_v), bool(controller.uses_velocity), record_every, rec,
+        z0,
+        RV,
+        RC,
+        n_steps,
+        h,
+        plant.n_states,
+        c0,
+        var,
+        cvar,
+        s_mid,
+        s_half,
+        geo,
+        mot,
+        lay,
+        load,
+        controller.C,
+        controller.D,
+        float(controller.u_max_v),
+        bool(controller.uses_velocity),
+        record_every,
+        rec,
     )
     _run_chunks(run_continuous_chunk, rows, args)
     idx = np.arange(n_rec) * record_every
     # the recorded grid's period per record_every
     period = float(h * record_every / opts.record_every)
-    return _result(controller, plant, trajectory, opts, idx * h, _take(mref, idx + 1), period, rec)
+    t_rec = np.asarray(idx * h, dtype=np.float64)
+    return _result(controller, plant, trajectory, opts, t_rec, _take(mref, idx + 1), period, rec)
 
 
 def _result(
-    controller: LinearController, plant: NonlinearPlant, trajectory: Trajectory, opts: SimOptions,
-    t: FloatArray, reference: MotorReference, dt: float, rec: FloatArray,
+    controller: LinearController,
+    plant: NonlinearPlant,
+    trajectory: Trajectory,
+    opts: SimOptions,
+    t: FloatArray,
+    reference: MotorReference,
+    dt: float,
+    rec: FloatArray,
 ) -> SimResult:
     """Wrap a filled record (rows, n_rec, N_RECORD) as a :class:`SimResult`."""
     return SimResult(
@@ -329,8 +403,14 @@ def _take(ref: MotorReference, idx: NDArray[np.int64]) -> MotorReference:
 
     e = ref.elbow
     return MotorReference(
-        t_s=ref.t_s[idx], theta=ref.theta[idx], dtheta=ref.dtheta[idx], ddtheta=ref.ddtheta[idx],
-        dddtheta=ref.dddtheta[idx], load_torque=ref.load_torque[idx], tension=ref.tension[idx],
+        t_s=ref.t_s[idx],
+        theta=ref.theta[idx],
+        dtheta=ref.dtheta[idx],
+        ddtheta=ref.ddtheta[idx],
+        dddtheta=ref.dddtheta[idx],
+        load_torque=ref.load_torque[idx],
+        dload_torque=ref.dload_torque[idx],
+        tension=ref.tension[idx],
         cable_length=ref.cable_length[idx],
         elbow=ElbowMotion(e.t_s[idx], e.alpha[idx], e.dalpha[idx], e.ddalpha[idx], e.dddalpha[idx]),
     )

@@ -3,6 +3,13 @@
 Every metric has a key that names its frame and unit (``peak_error_motor_rad``,
 ``peak_error_elbow_deg`` ...).  The same functions serve simulated runs and logged
 hardware sessions (:func:`metrics_from_signals` takes plain arrays).
+
+A run that ended early (it reached the geometric limit or diverged, see
+:mod:`cadel.sim.events`) has metrics over the part before only: ``partial`` is True and
+``covers_s`` says how long that part is; ``events`` names what happened and when.
+``sampled_stable`` and ``spectral_radius`` come from the linear analysis of the sampled
+loop (:func:`cadel.control.analysis.sampled_closed_loop`), filled in by
+:func:`cadel.sim.study.run_scenario`; they are NaN for a run without one.
 """
 
 from __future__ import annotations
@@ -12,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+from cadel.sim.events import LOST_TRACKING_DEG, EventKind, coverage, detect_events, events_text
 
 FloatArray = NDArray[np.float64]
 
@@ -25,16 +34,30 @@ class MetricDef:
 
 
 METRICS: tuple[MetricDef, ...] = (
-    MetricDef("stable", "stable run (finite, elbow error < 30 deg)", "", "-"),
+    MetricDef("stable", "completed the cycle, tracking (finite, elbow error < 30 deg)", "", "-"),
+    MetricDef("sampled_stable", "sampled loop stable (linear, spectral radius < 1)", "", "-"),
+    MetricDef("spectral_radius", "spectral radius of the sampled loop", "", "-"),
+    MetricDef("partial", "metrics cover a part of the cycle only (the run ended early)", "", "-"),
+    MetricDef("covers_s", "time the metrics cover", "s", "-"),
+    MetricDef("ended_at_s", "run ended (diverged / left the geometry) at", "s", "-"),
+    MetricDef("left_range_at_s", "left the patient's range of motion at", "s", "elbow"),
+    MetricDef("lost_tracking_at_s", "lost tracking (elbow error > 30 deg) at", "s", "elbow"),
+    MetricDef("events", "events", "", "-"),
     MetricDef("peak_error_motor_rad", "peak tracking error", "rad", "motor"),
     MetricDef("rms_error_motor_rad", "RMS tracking error", "rad", "motor"),
     MetricDef("peak_error_after_1s_motor_rad", "peak error after the first second", "rad", "motor"),
     MetricDef("peak_error_elbow_deg", "peak tracking error", "deg", "elbow"),
     MetricDef("rms_error_elbow_deg", "RMS tracking error", "deg", "elbow"),
     MetricDef("peak_error_after_1s_elbow_deg", "peak error after the first second", "deg", "elbow"),
-    MetricDef("max_reversal_overshoot_motor_rad", "largest overshoot at a reversal", "rad", "motor"),
-    MetricDef("max_reversal_overshoot_elbow_deg", "largest overshoot at a reversal", "deg", "elbow"),
-    MetricDef("max_settling_after_segment_s", "longest settling after a segment (1 % band)", "s", "motor"),
+    MetricDef(
+        "max_reversal_overshoot_motor_rad", "largest overshoot at a reversal", "rad", "motor"
+    ),
+    MetricDef(
+        "max_reversal_overshoot_elbow_deg", "largest overshoot at a reversal", "deg", "elbow"
+    ),
+    MetricDef(
+        "max_settling_after_segment_s", "longest settling after a segment (1 % band)", "s", "motor"
+    ),
     MetricDef("peak_voltage_v", "peak command voltage", "V", "electrical"),
     MetricDef("rms_voltage_v", "RMS command voltage", "V", "electrical"),
     MetricDef("saturated_fraction", "fraction of time saturated", "", "electrical"),
@@ -52,11 +75,9 @@ METRICS: tuple[MetricDef, ...] = (
     MetricDef("motor_disagreement_rad", "peak difference between the two motors", "rad", "motor"),
 )
 METRIC_KEYS = tuple(m.key for m in METRICS)
-#: An elbow error above this means the loop lost the arm (unstable or saturated away).
-LOST_TRACKING_DEG = 30.0
 
 
-def segment_ends(trajectory) -> list[tuple[float, float, float, float, float]]:  # noqa: ANN001
+def segment_ends(trajectory) -> list[tuple[float, float, float, float, float]]:
     """``(t_end, t_next_start, start_rad, target_rad, direction)`` of every moving segment."""
     out = []
     pieces = list(trajectory.pieces)
@@ -66,9 +87,11 @@ def segment_ends(trajectory) -> list[tuple[float, float, float, float, float]]: 
             continue  # a pause
         q_end = float(np.polynomial.polynomial.polyval(p.duration_s, c))
         direction = math.copysign(1.0, q_end - c[0]) if q_end != c[0] else 0.0
-        t_next = pieces[j + 1].t_end_s if j + 1 < len(pieces) and all(
-            abs(v) < 1e-15 for v in pieces[j + 1].coeffs[1:]
-        ) else p.t_end_s
+        t_next = (
+            pieces[j + 1].t_end_s
+            if j + 1 < len(pieces) and all(abs(v) < 1e-15 for v in pieces[j + 1].coeffs[1:])
+            else p.t_end_s
+        )
         out.append((p.t_end_s, t_next, float(c[0]), q_end, direction))
     return out
 
@@ -83,28 +106,53 @@ def metrics_from_signals(
     omega: FloatArray,
     u: FloatArray,
     u_max_v: float,
-    geometry,  # noqa: ANN001 - CableGeometry
+    geometry,
     pretension_n: float,
-    trajectory=None,  # noqa: ANN001
+    trajectory=None,
     v_unsat: FloatArray | None = None,
     u_arm: FloatArray | None = None,
     current: FloatArray | None = None,
     accel: FloatArray | None = None,
     tension_min: FloatArray | None = None,
     theta_other: FloatArray | None = None,
+    range_of_motion_rad: tuple[float, float] | None = None,
 ) -> dict[str, float | bool]:
     """Every metric of :data:`METRICS` from plain time series (1-D arrays, SI).
 
     ``theta_other`` is the second motor's angle when the motors are measured
     separately (hardware logs); without it the synchronisation metrics are NaN.
+    ``range_of_motion_rad`` (the patient's, [rad]) enables the ``left_range_at_s``
+    event.  Samples from the first non-finite ``theta``, ``alpha`` or ``u``, or the first
+    ``theta`` beyond the reachable geometry, on are the record of a run that ended
+    (:func:`cadel.sim.events.coverage`): every metric is computed over the samples
+    before, and ``partial`` / ``covers_s`` say so.
     """
     t = np.asarray(t_s, dtype=float)
-    ok = np.isfinite(theta) & np.isfinite(alpha)
-    stable = bool(np.all(ok))
-    out: dict[str, float | bool] = {k: math.nan for k in METRIC_KEYS}
-    out["stable"] = stable
-    if not stable:
-        n_ok = int(np.argmin(ok)) if not ok.all() else len(t)
+    cov = coverage(t, theta, alpha, geometry, u)
+    events = detect_events(
+        t,
+        theta,
+        alpha,
+        alpha_ref,
+        geometry=geometry,
+        range_of_motion_rad=range_of_motion_rad,
+        u=u,
+    )
+    first = {e.kind: e.t_s for e in events}  # each kind at most once
+    out: dict[str, float | bool] = dict.fromkeys(METRIC_KEYS, math.nan)
+    out["stable"] = not cov.partial
+    out["partial"] = cov.partial
+    out["covers_s"] = cov.covers_s
+    ends = [e.t_s for e in events if e.kind.ends_run]
+    out["ended_at_s"] = ends[0] if ends else math.nan
+    out["left_range_at_s"] = first.get(EventKind.LEFT_RANGE, math.nan)
+    out["lost_tracking_at_s"] = first.get(EventKind.LOST_TRACKING, math.nan)
+    out["events"] = events_text(events)  # type: ignore[assignment]
+    out["event_list"] = [  # type: ignore[assignment]
+        {"kind": e.kind.value, "t_s": e.t_s, "short": e.short(), "text": e.text()} for e in events
+    ]
+    if cov.partial:
+        n_ok = cov.n_samples
         t, theta, theta_ref, alpha, alpha_ref, omega, u = (
             a[:n_ok] for a in (t, theta, theta_ref, alpha, alpha_ref, omega, u)
         )
@@ -116,12 +164,16 @@ def metrics_from_signals(
     after = t >= t[0] + 1.0
     out["peak_error_motor_rad"] = float(np.max(np.abs(e)))
     out["rms_error_motor_rad"] = float(np.sqrt(np.mean(e * e)))
-    out["peak_error_after_1s_motor_rad"] = float(np.max(np.abs(e[after]))) if after.any() else math.nan
+    out["peak_error_after_1s_motor_rad"] = (
+        float(np.max(np.abs(e[after]))) if after.any() else math.nan
+    )
     out["peak_error_elbow_deg"] = float(np.max(np.abs(ea)))
     if out["peak_error_elbow_deg"] > LOST_TRACKING_DEG:
         out["stable"] = False
     out["rms_error_elbow_deg"] = float(np.sqrt(np.mean(ea * ea)))
-    out["peak_error_after_1s_elbow_deg"] = float(np.max(np.abs(ea[after]))) if after.any() else math.nan
+    out["peak_error_after_1s_elbow_deg"] = (
+        float(np.max(np.abs(ea[after]))) if after.any() else math.nan
+    )
     if trajectory is not None:
         per_segment = []
         for t_end, t_next, start_alpha, target_alpha, direction in segment_ends(trajectory):
@@ -140,21 +192,34 @@ def metrics_from_signals(
             band = 0.01 * max(abs(target_th - start_th), 1e-3)
             outside = np.nonzero(np.abs(e[seg]) > band)[0]
             settle = float(t[seg][outside[-1]] - t_end + dt) if outside.size else 0.0
-            per_segment.append({
-                "t_end_s": t_end, "target_elbow_deg": math.degrees(target_alpha),
-                "overshoot_motor_rad": ov_m, "overshoot_elbow_deg": ov_e, "settling_s": settle,
-            })
+            per_segment.append(
+                {
+                    "t_end_s": t_end,
+                    "target_elbow_deg": math.degrees(target_alpha),
+                    "overshoot_motor_rad": ov_m,
+                    "overshoot_elbow_deg": ov_e,
+                    "settling_s": settle,
+                }
+            )
         out["segments"] = per_segment  # type: ignore[assignment]
-        out["max_reversal_overshoot_motor_rad"] = max((p["overshoot_motor_rad"] for p in per_segment), default=0.0)
-        out["max_reversal_overshoot_elbow_deg"] = max((p["overshoot_elbow_deg"] for p in per_segment), default=0.0)
-        out["max_settling_after_segment_s"] = max((p["settling_s"] for p in per_segment), default=0.0)
+        out["max_reversal_overshoot_motor_rad"] = max(
+            (p["overshoot_motor_rad"] for p in per_segment), default=0.0
+        )
+        out["max_reversal_overshoot_elbow_deg"] = max(
+            (p["overshoot_elbow_deg"] for p in per_segment), default=0.0
+        )
+        out["max_settling_after_segment_s"] = max(
+            (p["settling_s"] for p in per_segment), default=0.0
+        )
     out["peak_voltage_v"] = float(np.max(np.abs(u)))
     out["rms_voltage_v"] = float(np.sqrt(np.mean(u * u)))
     vs = u if v_unsat is None else np.asarray(v_unsat)[: len(u)]
     out["saturated_fraction"] = float(np.mean(np.abs(vs) > u_max_v * (1 - 1e-12)))
     out["control_effort_v2s"] = float(np.sum(u * u) * dt)
     if u_arm is not None and current is not None:
-        out["electrical_energy_j"] = float(np.sum(np.asarray(u_arm)[: len(u)] * np.asarray(current)[: len(u)]) * dt)
+        out["electrical_energy_j"] = float(
+            np.sum(np.asarray(u_arm)[: len(u)] * np.asarray(current)[: len(u)]) * dt
+        )
     out["peak_speed_motor_rad_s"] = float(np.max(np.abs(omega)))
     _, J, Ja, _ = geometry.motor_angle_derivatives(alpha)
     dalpha = omega / J
@@ -190,9 +255,12 @@ def sync_delay(a: FloatArray, b: FloatArray, dt_s: float, max_lag_s: float = 0.5
     max_lag = max(1, min(n - 1, int(max_lag_s / dt_s)))
     lags = np.arange(-max_lag, max_lag + 1)
     da0, db0 = da - da.mean(), db - db.mean()
-    corr = np.array([
-        np.dot(da0[max(0, -k) : n - max(0, k)], db0[max(0, k) : n - max(0, -k)]) for k in lags
-    ])
+    corr = np.array(
+        [
+            np.dot(da0[max(0, -k) : n - max(0, k)], db0[max(0, k) : n - max(0, -k)])
+            for k in lags.tolist()
+        ]
+    )
     i = int(np.argmax(corr))
     shift = float(lags[i])
     if 0 < i < len(corr) - 1:
@@ -203,7 +271,7 @@ def sync_delay(a: FloatArray, b: FloatArray, dt_s: float, max_lag_s: float = 0.5
     return shift * dt_s
 
 
-def run_metrics(result, row: int = 0) -> dict[str, float | bool]:  # noqa: ANN001 - SimResult
+def run_metrics(result, row: int = 0) -> dict[str, float | bool]:
     """Metrics of one row of a :class:`~cadel.sim.engine.SimResult`."""
     s = result.signals
     ref = result.reference
@@ -224,4 +292,5 @@ def run_metrics(result, row: int = 0) -> dict[str, float | bool]:  # noqa: ANN00
         current=s["current"][row],
         accel=s["accel"][row],
         tension_min=s["tension_min"][row],
+        range_of_motion_rad=result.model.range_of_motion_rad,
     )

@@ -3,7 +3,11 @@
 The right-hand side is the plant's own :meth:`NonlinearPlant.derivatives` (one physics)
 and the controller's continuous matrices; a general-purpose ODE solver (``solve_ivp``,
 python-control) integrates it, so the engine's own integration scheme is checked
-against an independent one.
+against an independent one.  ``derivatives`` evaluates the same compiled forces, with
+the same parameter vectors, as the engine's step (:meth:`NonlinearPlant.kernel_args`):
+the same Coulomb friction law (its linear zone is the model's
+``coulomb_zone_rad_s``, not a function of the step) and the same local gravity, so
+the reference integrates the ODE the engine integrates, whatever the step.
 """
 
 from __future__ import annotations
@@ -21,7 +25,8 @@ def continuous_closed_loop(
 ) -> Callable[[float, np.ndarray], np.ndarray]:
     """``z' = f(t, z)`` of the continuous closed loop: plant states, then controller states.
 
-    ``reference(t)`` returns ``[theta, dtheta, ddtheta, dddtheta, load_torque]``; the
+    ``reference(t)`` returns ``[theta, dtheta, ddtheta, dddtheta, load_torque,
+    dload_torque]`` (the reference part of ``w``); the
     controller is ``x' = A x + B w + L (u - v)``, ``v = C x + D w``, ``u = clip(v)`` with
     the same command on every motor.
     """

@@ -6,13 +6,14 @@ controller objects as ``cadel design`` and ``cadel run``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from cadel.config import Scenario
-from cadel.control.factory import DesignedController, design_controller
-from cadel.errors import ConfigError
+from cadel.control.analysis import DesignAnalysis, analyse, measurement_delay_samples
+from cadel.control.factory import DesignedController, design_all
 from cadel.model.plant import DeviceModel, NonlinearPlant
 from cadel.sim.engine import SimOptions, SimResult, simulate
 from cadel.sim.metrics import run_metrics
@@ -21,41 +22,24 @@ from cadel.trajectory.plan import Trajectory, plan_trajectory
 
 @dataclass(frozen=True)
 class RunOutcome:
-    """One controller's design, simulated run and metrics."""
+    """One controller's design, simulated run and metrics.
+
+    Attributes
+    ----------
+    designed : DesignedController
+    result : SimResult
+    metrics : dict
+        :func:`cadel.sim.metrics.run_metrics` of the run, with ``sampled_stable`` and
+        ``spectral_radius`` of ``analysis``.
+    analysis : DesignAnalysis or None
+        The linear analysis (continuous and sampled loop) on the simulated plant's
+        linearisation, at the simulation's rate and measurement delay.
+    """
 
     designed: DesignedController
     result: SimResult
     metrics: dict[str, Any]
-
-
-def design_all(
-    scenario: Scenario, model: DeviceModel | None = None, names: Sequence[str] | None = None
-) -> list[DesignedController]:
-    """Design the scenario's controllers (optionally only ``names``) on its linearised plant."""
-    model = DeviceModel.from_scenario(scenario) if model is None else model
-    specs = list(scenario.controllers)
-    if not specs:
-        raise ConfigError("the scenario lists no [[controllers]] to design")
-    if names:
-        known = [s.get("name") for s in specs]
-        missing = [n for n in names if n not in known]
-        if missing:
-            raise ConfigError(f"--controllers names {missing} that the scenario does not define; it has {known}")
-        specs = [s for s in specs if s.get("name") in names]
-    dt = 1.0 / scenario.simulation.controller_rate_hz
-    plant = model.linearise()
-    out = []
-    for i, spec in enumerate(specs):
-        full = dict(spec)
-        full.setdefault("settling_time_s", scenario.specs.settling_time_s)
-        full.setdefault("overshoot", scenario.specs.overshoot)
-        out.append(
-            design_controller(
-                full, plant, dt_s=dt, u_max_v=model.supply_voltage_v,
-                where=f"controllers[{scenario.controllers.index(spec)}]",
-            )
-        )
-    return out
+    analysis: DesignAnalysis | None = None
 
 
 def plant_model(scenario: Scenario) -> DeviceModel:
@@ -78,12 +62,22 @@ def run_scenario(
     nominal = DeviceModel.from_scenario(scenario)
     traj = plan_trajectory(scenario, nominal)
     designs = design_all(scenario, nominal, names)
-    plant = NonlinearPlant(plant_model(scenario))
+    simulated = plant_model(scenario)
+    plant = NonlinearPlant(simulated)
+    # the sampled loop of each design on the plant it is simulated on (the nominal one
+    # unless simulation.plant_overrides), at the loop's rate and measurement delay
+    linear = simulated.linearise()
+    sim = scenario.simulation
+    delay = measurement_delay_samples(sim.measurement_delay_s, 1.0 / sim.controller_rate_hz)
     opts = SimOptions.from_scenario(scenario)
     outcomes = []
     for d in designs:
         if progress:
             progress(d.name)
         res = simulate(d.controller, plant, traj, reference_model=nominal, options=opts)
-        outcomes.append(RunOutcome(d, res, run_metrics(res)))
+        a = analyse(d, linear, delay_samples=delay)
+        m = run_metrics(res)
+        m["sampled_stable"] = bool(a.sampled.stable) if a.sampled is not None else math.nan
+        m["spectral_radius"] = a.sampled.spectral_radius if a.sampled is not None else math.nan
+        outcomes.append(RunOutcome(d, res, m, a))
     return traj, outcomes

@@ -4,16 +4,28 @@
 >>> from cadel.trajectory import plan_trajectory
 >>> plan_trajectory(load_scenario()).duration_s
 50.0
+
+The names are imported from their submodule on first use (PEP 562), so importing
+:mod:`cadel.trajectory.summary` or :mod:`cadel.trajectory.plan` loads only what that
+module needs.
 """
 
-from cadel.trajectory.plan import (
-    ElbowMotion,
-    MotorReference,
-    Trajectory,
-    build_trajectory,
-    plan_trajectory,
-)
-from cadel.trajectory.polynomial import Piece, quintic_coeffs, via_point_coeffs
+from __future__ import annotations
+
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+#: public name -> the submodule of :mod:`cadel.trajectory` that defines it
+_EXPORTS: dict[str, str] = {
+    "ElbowMotion": "plan",
+    "MotorReference": "plan",
+    "Trajectory": "plan",
+    "build_trajectory": "plan",
+    "plan_trajectory": "plan",
+    "Piece": "polynomial",
+    "quintic_coeffs": "polynomial",
+    "via_point_coeffs": "polynomial",
+}
 
 __all__ = [
     "ElbowMotion",
@@ -25,3 +37,26 @@ __all__ = [
     "quintic_coeffs",
     "via_point_coeffs",
 ]
+
+if TYPE_CHECKING:
+    from cadel.trajectory.plan import (
+        ElbowMotion,
+        MotorReference,
+        Trajectory,
+        build_trajectory,
+        plan_trajectory,
+    )
+    from cadel.trajectory.polynomial import Piece, quintic_coeffs, via_point_coeffs
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'cadel.trajectory' has no attribute {name!r}")
+    value = getattr(import_module(f"cadel.trajectory.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -53,7 +53,8 @@ class MotorReference:
 
     ``theta`` [rad] and its derivatives ``dtheta``, ``ddtheta``, ``dddtheta``, plus the
     gravity-and-inertia load torque the arm puts on each motor along the planned motion
-    ``load_torque`` [N*m], the cable ``tension`` [N] and ``cable_length`` [m].
+    ``load_torque`` [N*m] and its rate ``dload_torque`` [N*m/s], the cable ``tension``
+    [N] and ``cable_length`` [m].
     """
 
     t_s: FloatArray
@@ -62,6 +63,7 @@ class MotorReference:
     ddtheta: FloatArray
     dddtheta: FloatArray
     load_torque: FloatArray
+    dload_torque: FloatArray
     tension: FloatArray
     cable_length: FloatArray
     elbow: ElbowMotion
@@ -107,11 +109,24 @@ class Trajectory:
         ``theta' = J alpha'``, ``theta'' = J alpha'' + J_a alpha'^2``,
         ``theta''' = J alpha''' + 3 J_a alpha' alpha'' + J_aa alpha'^3`` with
         ``J = dtheta/dalpha`` from :meth:`CableGeometry.motor_angle_derivatives`.
+
+        The load torque ``C = tau/(n J)`` (:meth:`DeviceModel.motor_load_torque`,
+        ``tau = I_e alpha'' + b alpha' + tau_g(alpha)``) has the rate
+        ``C' = tau'/(n J) - tau J_a alpha'/(n J^2)``, with
+        ``tau' = I_e alpha''' + b alpha'' + (dtau_g/dalpha) alpha'``.
         """
         e = self.elbow(t_s)
         th, J, Ja, Jaa = model.geometry.motor_angle_derivatives(e.alpha)
         a1, a2, a3 = e.dalpha, e.ddalpha, e.dddalpha
         load = model.motor_load_torque(e.alpha, a1, a2)
+        ld, n = model.load, model.n_motors
+        tau = ld.elbow_torque(e.alpha, a1, a2)
+        dtau = (
+            ld.inertia_kg_m2 * a3
+            + ld.joint_damping_nm_s_per_rad * a2
+            + ld.gravity_torque_slope(e.alpha) * a1
+        )
+        dload = dtau / (n * J) - tau * Ja * a1 / (n * J * J)
         return MotorReference(
             t_s=e.t_s,
             theta=th,
@@ -119,6 +134,7 @@ class Trajectory:
             ddtheta=J * a2 + Ja * a1 * a1,
             dddtheta=J * a3 + 3.0 * Ja * a1 * a2 + Jaa * a1**3,
             load_torque=load,
+            dload_torque=dload,
             tension=load / model.geometry.pulley_radius_m,
             cable_length=model.geometry.cable_length(e.alpha),
             elbow=e,
@@ -204,11 +220,20 @@ def build_trajectory(scenario: Scenario) -> Trajectory:
         if tr.kind == "quintic":
             for i, seg in enumerate(tr.segments):
                 q1 = math.radians(seg.to_deg)
-                pieces.append(Piece(t, seg.duration_s, quintic_coeffs(q, q1, seg.duration_s), f"segments[{i}]{tag}"))
+                pieces.append(
+                    Piece(
+                        t,
+                        seg.duration_s,
+                        quintic_coeffs(q, q1, seg.duration_s),
+                        f"segments[{i}]{tag}",
+                    )
+                )
                 t += seg.duration_s
                 q = q1
                 if seg.pause_s > 0:
-                    pieces.append(Piece(t, seg.pause_s, constant_coeffs(q), f"segments[{i}].pause{tag}"))
+                    pieces.append(
+                        Piece(t, seg.pause_s, constant_coeffs(q), f"segments[{i}].pause{tag}")
+                    )
                     t += seg.pause_s
         else:
             vp = tr.via_points
@@ -224,7 +249,11 @@ def build_trajectory(scenario: Scenario) -> Trajectory:
             times = [p.at_s for p in vp]
             angles = [math.radians(p.angle_deg) for p in vp]
             for j, c in enumerate(via_point_coeffs(times, angles)):
-                pieces.append(Piece(t + times[j], times[j + 1] - times[j], c, f"via_points[{j}->{j + 1}]{tag}"))
+                pieces.append(
+                    Piece(
+                        t + times[j], times[j + 1] - times[j], c, f"via_points[{j}->{j + 1}]{tag}"
+                    )
+                )
             t += times[-1]
             q = angles[-1]
             if tr.pause_s > 0:

@@ -84,9 +84,7 @@ def constant_coeffs(q: float) -> tuple[float, ...]:
     return (q, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-def via_point_coeffs(
-    times_s: ArrayLike, angles: ArrayLike
-) -> list[tuple[float, ...]]:
+def via_point_coeffs(times_s: ArrayLike, angles: ArrayLike) -> list[tuple[float, ...]]:
     """One smooth motion through timed via points: the 4-3-...-3-4 scheme of the ITMO book.
 
     Generalises the book's three-subtrajectory case (leaving, transition, approach;
@@ -165,7 +163,9 @@ def via_point_coeffs(
     return out
 
 
-def evaluate(pieces: list[Piece], t_s: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+def evaluate(
+    pieces: list[Piece], t_s: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Angle and its first three derivatives at times ``t_s`` (held after the end).
 
     Returns
@@ -186,7 +186,9 @@ def evaluate(pieces: list[Piece], t_s: ArrayLike) -> tuple[FloatArray, FloatArra
     if flat_idx.size and np.all(flat_idx[1:] >= flat_idx[:-1]):
         # times in order (the usual grid): each piece is one slice, scalar coefficients
         bounds = np.searchsorted(flat_idx, np.arange(len(pieces) + 1))
-        spans = [(j, bounds[j], bounds[j + 1]) for j in range(len(pieces)) if bounds[j + 1] > bounds[j]]
+        spans = [
+            (j, bounds[j], bounds[j + 1]) for j in range(len(pieces)) if bounds[j + 1] > bounds[j]
+        ]
     else:
         spans = [(j, None, None) for j in range(len(pieces))]
     for j, a0, a1 in spans:

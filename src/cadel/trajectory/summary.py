@@ -40,20 +40,46 @@ class PlanSummary:
         d = math.degrees
         return [
             ("duration", f"{self.duration_s:.3f}", "s"),
-            ("elbow angle range", f"{d(self.angle_range_rad[0]):.2f} … {d(self.angle_range_rad[1]):.2f}", "deg"),
+            (
+                "elbow angle range",
+                f"{d(self.angle_range_rad[0]):.2f} … {d(self.angle_range_rad[1]):.2f}",
+                "deg",
+            ),
             ("peak elbow speed", f"{d(self.peak_speed_rad_s):.2f}", "deg/s"),
             ("peak elbow acceleration", f"{d(self.peak_accel_rad_s2):.2f}", "deg/s²"),
             ("peak elbow jerk", f"{d(self.peak_jerk_rad_s3):.2f}", "deg/s³"),
-            ("motor angle range", f"{self.motor_angle_range_rad[0]:.3f} … {self.motor_angle_range_rad[1]:.3f}", "rad"),
-            ("peak motor speed", f"{self.peak_motor_speed_rad_s:.3f} ({100 * self.peak_motor_speed_rad_s / self.no_load_speed_rad_s:.0f} % of no-load)", "rad/s"),
-            ("cable length range", f"{1000 * self.cable_length_range_m[0]:.1f} … {1000 * self.cable_length_range_m[1]:.1f}", "mm"),
+            (
+                "motor angle range",
+                f"{self.motor_angle_range_rad[0]:.3f} … {self.motor_angle_range_rad[1]:.3f}",
+                "rad",
+            ),
+            (
+                "peak motor speed",
+                f"{self.peak_motor_speed_rad_s:.3f} ({100 * self.peak_motor_speed_rad_s / self.no_load_speed_rad_s:.0f} % of no-load)",
+                "rad/s",
+            ),
+            (
+                "cable length range",
+                f"{1000 * self.cable_length_range_m[0]:.1f} … {1000 * self.cable_length_range_m[1]:.1f}",
+                "mm",
+            ),
             ("peak motor torque", f"{self.peak_motor_torque_nm:.4f}", "N·m"),
-            ("minimum cable tension", f"{self.min_tension_n:.2f} at t = {self.min_tension_time_s:.2f} s", "N"),
-            ("peak command voltage (feed-forward)", f"{self.peak_voltage_v:.2f} of {self.supply_voltage_v:g}", "V"),
+            (
+                "minimum cable tension",
+                f"{self.min_tension_n:.2f} at t = {self.min_tension_time_s:.2f} s",
+                "N",
+            ),
+            (
+                "peak command voltage (feed-forward)",
+                f"{self.peak_voltage_v:.2f} of {self.supply_voltage_v:g}",
+                "V",
+            ),
         ]
 
 
-def summarise(traj: Trajectory, model: DeviceModel, dt_s: float = 1e-3) -> tuple[PlanSummary, MotorReference]:
+def summarise(
+    traj: Trajectory, model: DeviceModel, dt_s: float = 1e-3
+) -> tuple[PlanSummary, MotorReference]:
     """Summarise a plan on a grid of ``dt_s`` (extremes of the elbow motion are exact)."""
     n = int(round(traj.duration_s / dt_s))
     ref = traj.motor_reference(model, np.arange(n + 1) * dt_s)

@@ -56,7 +56,9 @@ class Exosystem:
     def __post_init__(self) -> None:
         c = np.asarray(self.coefficients, dtype=float).ravel()
         if c.size < 2 or c[0] != 1.0 or not np.all(np.isfinite(c)):
-            raise ConfigError(f"exosystem coefficients must be monic, finite, of degree >= 1, got {c.tolist()}")
+            raise ConfigError(
+                f"exosystem coefficients must be monic, finite, of degree >= 1, got {c.tolist()}"
+            )
         object.__setattr__(self, "coefficients", c)
 
     @property
@@ -120,7 +122,9 @@ def polynomial_exosystem(order: int) -> Exosystem:
     return Exosystem(f"polynomial{order}", c)
 
 
-def exosystem_from_name(name: str, *, frequency_rad_s: float | None = None, order: int = 3) -> Exosystem:
+def exosystem_from_name(
+    name: str, *, frequency_rad_s: float | None = None, order: int = 3
+) -> Exosystem:
     """Exosystem by name (one of :data:`EXOSYSTEM_NAMES`)."""
     if name == "constant":
         return constant_exosystem()
@@ -131,7 +135,11 @@ def exosystem_from_name(name: str, *, frequency_rad_s: float | None = None, orde
     if name in ("sine", "constant+sine"):
         if frequency_rad_s is None:
             raise ConfigError(f"exosystem {name!r} needs exosystem_frequency_rad_s")
-        return sine_exosystem(frequency_rad_s) if name == "sine" else constant_plus_sine_exosystem(frequency_rad_s)
+        return (
+            sine_exosystem(frequency_rad_s)
+            if name == "sine"
+            else constant_plus_sine_exosystem(frequency_rad_s)
+        )
     raise ConfigError(f"exosystem must be one of {EXOSYSTEM_NAMES}, got {name!r}")
 
 
@@ -164,7 +172,9 @@ class ErrorSpaceSystem:
     def state_names(self) -> tuple[str, ...]:
         """``("e", "e'", ..., "xi_theta", "xi_omega", ...)``."""
         q = self.exosystem.order
-        return tuple("e" + "'" * i for i in range(q)) + tuple("xi_" + s for s in self.plant.state_names)
+        return tuple("e" + "'" * i for i in range(q)) + tuple(
+            "xi_" + s for s in self.plant.state_names
+        )
 
 
 def error_space_system(plant: LinearPlant, exosystem: Exosystem) -> ErrorSpaceSystem:
@@ -184,7 +194,10 @@ def error_space_system(plant: LinearPlant, exosystem: Exosystem) -> ErrorSpaceSy
 
 
 def invariant_zeros(
-    A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np.float64], D: NDArray[np.float64] | None = None
+    A: NDArray[np.float64],
+    B: NDArray[np.float64],
+    C: NDArray[np.float64],
+    D: NDArray[np.float64] | None = None,
 ) -> NDArray[np.complex128]:
     """Finite invariant zeros of ``(A, B, C, D)``: generalized eigenvalues of the Rosenbrock pencil.
 
@@ -202,14 +215,16 @@ def invariant_zeros(
     return w[np.isfinite(w) & (np.abs(w) < 1e12)]
 
 
-def _unreachable_modes(A: NDArray[np.float64], B: NDArray[np.float64], tol: float = 1e-9) -> list[complex]:
+def _unreachable_modes(
+    A: NDArray[np.float64], B: NDArray[np.float64], tol: float = 1e-9
+) -> list[complex]:
     """Eigenvalues failing the PBH test ``rank [A - lambda I, B] = n``."""
     n = A.shape[0]
     bad = []
     for lam in np.linalg.eigvals(A):
         m = np.hstack([A - lam * np.eye(n), B])
         s = np.linalg.svd(m, compute_uv=False)
-        scale = max(1.0, np.linalg.norm(A, 2), np.linalg.norm(B, 2))
+        scale = max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)))
         if s[-1] < tol * scale:
             bad.append(complex(lam))
     return bad

@@ -28,7 +28,9 @@ Assumptions where the e-manual is silent (fact sheet "Items I could not verify")
   0 V (the plant has no open-circuit state, so a free servo is braked by its back-emf).
 * Present Load (XL430 has no current sensor): ``1000 * motor torque / stall torque at
   the present supply``, in the servo's positive direction (positive = CCW load, negated
-  in reverse mode like position, velocity and PWM).
+  in reverse mode like position, velocity and PWM); the fraction is
+  :func:`cadel.model.motor.present_load_fraction` (the simulated device's too), the
+  stall torque the emulator's (``PlantPhysics.stall_torque_nm``, i.e. the model's).
 * Temperature: first-order thermal model ``C dT/dt = i^2 R - (T - T_amb)/R_th``
   (:class:`ThermalParams`).
 * Overload: ``|Present Load| >= 950`` for 1 s continuously (the firmware's threshold and
@@ -45,6 +47,12 @@ Assumptions where the e-manual is silent (fact sheet "Items I could not verify")
   stuck on, torque lost, swapped leads) act.  Present PWM reports the duty the output
   stage really applies (0 when it is dead, the latched duty when it is stuck); swapped
   leads are outside the servo, so Present PWM does not see them.
+
+Long module: one servo's firmware, whose parts (the register bytes and their access
+rules, the profile generator, the position and velocity loops, the error latch and
+shutdown, the watchdog, the thermal state) read and write the same control table every
+1 ms; the protocol rules (:mod:`~cadel.hardware.packet_rules`) and the plant
+(:mod:`~cadel.hardware.physics`) are outside it.
 """
 
 from __future__ import annotations
@@ -52,12 +60,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from cadel import units
 from cadel.hardware import profile as prof
 from cadel.hardware import xl430
 from cadel.hardware.faults import OutputFaults
 from cadel.hardware.protocol import ALERT_BIT, ErrorCode
 from cadel.hardware.xl430 import HardwareErrorBit, MovingStatusBit, OperatingMode
-from cadel import units
+from cadel.model.motor import present_load_fraction
 
 #: Control period of the emulated firmware [s] (assumption, not published).
 CONTROL_PERIOD_S = 0.001
@@ -142,8 +151,13 @@ class EmulatedServo:
     All methods take the simulated time ``now_s`` explicitly; the emulator owns the clock.
     """
 
-    def __init__(self, dxl_id: int = 1, initial_position: int = 2048, baud_code: int = 1,
-                 thermal: ThermalParams | None = None) -> None:
+    def __init__(
+        self,
+        dxl_id: int = 1,
+        initial_position: int = 2048,
+        baud_code: int = 1,
+        thermal: ThermalParams | None = None,
+    ) -> None:
         self.mem = bytearray(xl430.TABLE_SIZE)
         self.thermal = thermal or ThermalParams()
         self.temperature_c = self.thermal.ambient_c
@@ -170,11 +184,11 @@ class EmulatedServo:
     # ------------------------------------------------------------ raw table access
     def get(self, it: xl430.ControlItem) -> int:
         """Value of an item (signed items decoded as two's complement)."""
-        return int.from_bytes(self.mem[it.address:it.end], "little", signed=it.signed)
+        return int.from_bytes(self.mem[it.address : it.end], "little", signed=it.signed)
 
     def set(self, it: xl430.ControlItem, value: int) -> None:
         """Store a value without any checks (firmware-side write)."""
-        self.mem[it.address:it.end] = xl430.encode_value(int(value), it.size)
+        self.mem[it.address : it.end] = xl430.encode_value(int(value), it.size)
 
     def __getitem__(self, name: str) -> int:
         return self.get(xl430.ITEMS[name])
@@ -233,7 +247,7 @@ class EmulatedServo:
         """Host READ: ``(error number, data)``.  Reserved bytes read as 0."""
         if length <= 0 or address < 0 or address + length > xl430.TABLE_SIZE:
             return ErrorCode.ACCESS, b""
-        out = bytearray(self.mem[address:address + length])
+        out = bytearray(self.mem[address : address + length])
         for k in range(length):  # indirect data reads the byte its address points at
             a = address + k
             it = xl430.owner(a)
@@ -259,7 +273,7 @@ class EmulatedServo:
             if it.address < address or it.end > address + length:
                 return ErrorCode.DATA_LENGTH
         for it in touched:
-            raw = data[it.address - address:it.end - address]
+            raw = data[it.address - address : it.end - address]
             code = self._check_value(it, xl430.decode_value(raw, it.signed))
             if code:
                 return code
@@ -353,14 +367,24 @@ class EmulatedServo:
             self._hold_here(now_s)
 
     def _maybe_torque_on_by_goal(self, now_s: float) -> None:
-        if self.mem[10] & xl430.DriveModeBit.TORQUE_ON_BY_GOAL_UPDATE and not self.torque_on \
-                and not self.hardware_error & self.mem[63]:
+        if (
+            self.mem[10] & xl430.DriveModeBit.TORQUE_ON_BY_GOAL_UPDATE
+            and not self.torque_on
+            and not self.hardware_error & self.mem[63]
+        ):
             self["torque_enable"] = 1
 
     def _on_mode_change(self, now_s: float) -> None:
         # EM-INC x/operating_mode_xl: gains back to defaults, profiles 0, Goal PWM = limit.
-        for name in ("velocity_i_gain", "velocity_p_gain", "position_d_gain", "position_i_gain",
-                     "position_p_gain", "feedforward_2nd_gain", "feedforward_1st_gain"):
+        for name in (
+            "velocity_i_gain",
+            "velocity_p_gain",
+            "position_d_gain",
+            "position_i_gain",
+            "position_p_gain",
+            "feedforward_2nd_gain",
+            "feedforward_1st_gain",
+        ):
             self[name] = xl430.ITEMS[name].default  # type: ignore[assignment]
         self["profile_velocity"] = 0
         self["profile_acceleration"] = 0
@@ -376,8 +400,9 @@ class EmulatedServo:
 
     def _actual_ticks(self) -> float:
         """Continuous CCW encoder count [tick], multi-turn, before homing and reverse."""
-        return (self.reading.angle_rad - self._encoder_zero_rad) / units.RAD_PER_TICK \
-            - self.fw.turn_offset_ticks
+        return (
+            self.reading.angle_rad - self._encoder_zero_rad
+        ) / units.RAD_PER_TICK - self.fw.turn_offset_ticks
 
     def _present_ticks_f(self) -> float:
         return self._dir * self._actual_ticks() + self["homing_offset"]
@@ -413,8 +438,9 @@ class EmulatedServo:
         pv = self["profile_velocity"]
         if not time_based and pv:
             pv = min(pv, self["velocity_limit"]) if self["velocity_limit"] else pv
-        v_max, a_max = prof.limits_from_registers(pv, self["profile_acceleration"],
-                                                  abs(goal - p0), time_based)
+        v_max, a_max = prof.limits_from_registers(
+            pv, self["profile_acceleration"], abs(goal - p0), time_based
+        )
         self.fw.profile = prof.plan(now_ms, p0, v0, goal, v_max, a_max)
         if self.torque_on and self.mem[11] != OperatingMode.PWM and self.fw.profile.ongoing(now_ms):
             # the profile starts with the write: Moving and "profile ongoing" read 1 at once,
@@ -440,15 +466,19 @@ class EmulatedServo:
         return self.fw.vprofile_goal
 
     # --------------------------------------------------------------- firmware loop
-    def sense(self, reading: MotorReading, supply_voltage_v: float, now_s: float,
-              dt_s: float) -> None:
+    def sense(
+        self, reading: MotorReading, supply_voltage_v: float, now_s: float, dt_s: float
+    ) -> None:
         """Take the measured motor state after a plant step and update the feedback items."""
         self.reading = reading
         self.supply_voltage_v = supply_voltage_v
         th = self.thermal
-        heat_w = reading.current_a ** 2 * self.resistance_ohm
-        self.temperature_c += dt_s * (heat_w - (self.temperature_c - th.ambient_c)
-                                      / th.resistance_k_per_w) / th.capacitance_j_per_k
+        heat_w = reading.current_a**2 * self.resistance_ohm
+        self.temperature_c += (
+            dt_s
+            * (heat_w - (self.temperature_c - th.ambient_c) / th.resistance_k_per_w)
+            / th.capacitance_j_per_k
+        )
         self._refresh_present()
         self._check_errors(now_s, dt_s)
 
@@ -459,8 +489,9 @@ class EmulatedServo:
         vel = d * self.reading.speed_rad_s / units.RAD_S_PER_VELOCITY_UNIT
         self["present_velocity"] = int(round(vel))
         self["present_pwm"] = int(round(self.pwm_out))
-        stall = self.stall_torque_nm if self.stall_torque_nm > 0 else 1.0
-        self["present_load"] = xl430.fraction_to_load(d * self.reading.torque_nm / stall)
+        self["present_load"] = xl430.fraction_to_load(
+            float(present_load_fraction(d * self.reading.torque_nm, self.stall_torque_nm))
+        )
         self["present_input_voltage"] = xl430.v_to_voltage_units(self.supply_voltage_v)
         self["present_temperature"] = xl430.c_to_temperature_units(self.temperature_c)
 
@@ -527,13 +558,18 @@ class EmulatedServo:
             self.fw.integ = self._clamp_integ(self.fw.integ + e_v, kvi, pwm_cap)
             pwm = kvp * e_v + kvi * self.fw.integ
             if self.fw.vprofile.segments and now_ms < self.fw.vprofile.end_ms:
-                moving_status |= MovingStatusBit.PROFILE_ONGOING | MovingStatusBit.PROFILE_TRAPEZOIDAL
+                moving_status |= (
+                    MovingStatusBit.PROFILE_ONGOING | MovingStatusBit.PROFILE_TRAPEZOIDAL
+                )
         else:
             p_des, v_des, a_des = self.fw.profile.at(now_ms)
             self["position_trajectory"] = int(round(p_des))
             ongoing = self.fw.profile.ongoing(now_ms)
-            self["velocity_trajectory"] = int(round(
-                v_des * units.RAD_PER_TICK * 1e3 / units.RAD_S_PER_VELOCITY_UNIT)) if ongoing else 0
+            self["velocity_trajectory"] = (
+                int(round(v_des * units.RAD_PER_TICK * 1e3 / units.RAD_S_PER_VELOCITY_UNIT))
+                if ongoing
+                else 0
+            )
             e = p_des - pos
             kpp = xl430.gain_from_table("position_p_gain", self["position_p_gain"])
             kpi = xl430.gain_from_table("position_i_gain", self["position_i_gain"])
@@ -541,8 +577,13 @@ class EmulatedServo:
             kff1 = xl430.gain_from_table("feedforward_1st_gain", self["feedforward_1st_gain"])
             kff2 = xl430.gain_from_table("feedforward_2nd_gain", self["feedforward_2nd_gain"])
             self.fw.integ = self._clamp_integ(self.fw.integ + e, kpi, pwm_cap)
-            pwm = (kpp * e + kpi * self.fw.integ + kpd * (e - self.fw.e_prev)
-                   + kff1 * v_des + kff2 * a_des)
+            pwm = (
+                kpp * e
+                + kpi * self.fw.integ
+                + kpd * (e - self.fw.e_prev)
+                + kff1 * v_des
+                + kff2 * a_des
+            )
             self.fw.e_prev = e
             if ongoing:
                 moving_status |= MovingStatusBit.PROFILE_ONGOING | self.fw.profile.kind
@@ -554,7 +595,8 @@ class EmulatedServo:
         self.pwm_out = pwm
         self["present_pwm"] = int(round(pwm))
         moving = abs(self["present_velocity"]) > self["moving_threshold"] or bool(
-            moving_status & MovingStatusBit.PROFILE_ONGOING)
+            moving_status & MovingStatusBit.PROFILE_ONGOING
+        )
         self.mem[122] = int(moving)
         self.mem[123] = int(moving_status)
         self["realtime_tick"] = int(now_ms) % 32768
@@ -634,9 +676,12 @@ class EmulatedServo:
         self._load_defaults(keep_id=True, keep_baud=True)
         self.mem[:64] = eeprom
         self.injected_errors = 0
-        self.fw = _Firmware(rebooting_until_s=now_s + downtime_s, last_rx_s=now_s,
-                            turn_offset_ticks=self.fw.turn_offset_ticks,
-                            power_up_s=now_s + downtime_s)
+        self.fw = _Firmware(
+            rebooting_until_s=now_s + downtime_s,
+            last_rx_s=now_s,
+            turn_offset_ticks=self.fw.turn_offset_ticks,
+            power_up_s=now_s + downtime_s,
+        )
         self.output.latched_pwm = None
         self.output.welded_pwm = None  # the driver lost power: a welded stage lets go
         self.pwm_out = 0.0

@@ -5,9 +5,7 @@ import numpy as np
 import pytest
 
 from cadel.control.analysis import closed_loop
-from cadel.control.poles import THESIS_EIGENVALUES, poles_from_specs, standard_polynomial_poles
-from cadel.control.realize import servo_controller
-from cadel.control.servo import (
+from cadel.control.error_space import (
     constant_exosystem,
     constant_plus_sine_exosystem,
     error_space_system,
@@ -16,6 +14,8 @@ from cadel.control.servo import (
     ramp_exosystem,
     sine_exosystem,
 )
+from cadel.control.poles import THESIS_EIGENVALUES, poles_from_specs, standard_polynomial_poles
+from cadel.control.realize import servo_controller
 from cadel.control.specs import Specs
 from cadel.control.statefeedback import (
     THESIS_LQR,
@@ -28,7 +28,7 @@ from cadel.control.statefeedback import (
     place_poles,
 )
 from cadel.errors import ConfigError, DesignError
-from cadel.model.linear import LinearPlant, motor_plant
+from cadel.model.linear import LinearPlant
 
 SPEC = Specs(0.15, 0.05).second_order()
 W0 = 2 * math.pi / 6
@@ -82,7 +82,9 @@ def test_repeated_binomial_poles_use_acker_only(plant):
     es = d.error_space
     want = np.poly(p)
     got = np.poly(es.A - es.B @ d.K_z)
-    np.testing.assert_allclose(got / 30.0 ** np.arange(6), want / 30.0 ** np.arange(6), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(
+        got / 30.0 ** np.arange(6), want / 30.0 ** np.arange(6), rtol=0, atol=1e-8
+    )
 
 
 def test_error_space_structure_eq_351(plant):
@@ -96,8 +98,16 @@ def test_error_space_structure_eq_351(plant):
     assert es.state_names == ("e", "e'", "e''", "xi_theta", "xi_omega")
 
 
-@pytest.mark.parametrize("exo", [constant_exosystem(), ramp_exosystem(), sine_exosystem(3.0),
-                                 constant_plus_sine_exosystem(1.0), polynomial_exosystem(4)])
+@pytest.mark.parametrize(
+    "exo",
+    [
+        constant_exosystem(),
+        ramp_exosystem(),
+        sine_exosystem(3.0),
+        constant_plus_sine_exosystem(1.0),
+        polynomial_exosystem(4),
+    ],
+)
 def test_every_exosystem_tracks_its_signal_and_places_poles(plant, exo):
     n = exo.order + 2
     poles = -np.linspace(10.0, 40.0, n)
@@ -116,32 +126,44 @@ def test_every_exosystem_tracks_its_signal_and_places_poles(plant, exo):
 
 
 def test_unreachable_plant_raises_naming_the_cause():
-    bad = LinearPlant(A=np.array([[-1.0, 0.0], [0.0, -2.0]]), B=np.array([[1.0], [0.0]]), E=np.zeros((2, 1)),
-                      C=np.array([[1.0, 1.0]]), state_names=("theta", "omega"), gain_rad_per_v_s=1.0,
-                      time_constant_s=1.0, volts_per_nm=1.0)
+    bad = LinearPlant(
+        A=np.array([[-1.0, 0.0], [0.0, -2.0]]),
+        B=np.array([[1.0], [0.0]]),
+        E=np.zeros((2, 1)),
+        C=np.array([[1.0, 1.0]]),
+        state_names=("theta", "omega"),
+    )
     with pytest.raises(DesignError, match=r"\(A, B\) is not reachable.*-2"):
         design_servo_poles(bad, constant_exosystem(), [-1, -2, -3])
 
 
 def test_plant_zero_at_an_exosystem_root_raises_naming_the_zero(plant):
     # measuring the speed puts a zero at s = 0, the root of every exosystem with a constant
-    speed = LinearPlant(A=plant.A, B=plant.B, E=plant.E, C=np.array([[0.0, 1.0]]), state_names=plant.state_names,
-                        gain_rad_per_v_s=0.532, time_constant_s=0.0086, volts_per_nm=1.0)
+    speed = LinearPlant(
+        A=plant.A, B=plant.B, E=plant.E, C=np.array([[0.0, 1.0]]), state_names=plant.state_names
+    )
     np.testing.assert_allclose(invariant_zeros(speed.A, speed.B, speed.C), [0.0], atol=1e-9)
-    with pytest.raises(DesignError, match="zero at s = .*coincides with the exosystem root"):
+    with pytest.raises(DesignError, match=r"zero at s = .*coincides with the exosystem root"):
         design_servo_poles(speed, constant_plus_sine_exosystem(W0), -np.arange(1.0, 6.0))
     # a sine-only exosystem has no root at 0: reachable
     design_servo_poles(speed, sine_exosystem(W0), -np.arange(1.0, 5.0))
 
 
 def test_invariant_zero_of_a_combined_output(plant):
-    p = LinearPlant(A=plant.A, B=plant.B, E=plant.E, C=np.array([[3.0, 1.0]]), state_names=plant.state_names,
-                    gain_rad_per_v_s=0.532, time_constant_s=0.0086, volts_per_nm=1.0)
+    p = LinearPlant(
+        A=plant.A, B=plant.B, E=plant.E, C=np.array([[3.0, 1.0]]), state_names=plant.state_names
+    )
     np.testing.assert_allclose(invariant_zeros(p.A, p.B, p.C), [-3.0], rtol=1e-9)
 
 
-@pytest.mark.parametrize("weights", [THESIS_LQR, bryson_weights([0.01, 0.3, 9, 300, 9000], 12.0),
-                                     LqrWeights(np.diag([1.0, 0, 0, 0, 0]) + 0.0, 1.0)])
+@pytest.mark.parametrize(
+    "weights",
+    [
+        THESIS_LQR,
+        bryson_weights([0.01, 0.3, 9, 300, 9000], 12.0),
+        LqrWeights(np.diag([1.0, 0, 0, 0, 0]) + 0.0, 1.0),
+    ],
+)
 def test_lqr_equals_python_control_and_solves_the_riccati_equation(plant, weights):
     d = design_servo_lqr(plant, constant_plus_sine_exosystem(W0), weights)
     es = d.error_space
@@ -155,14 +177,20 @@ def test_lqr_equals_python_control_and_solves_the_riccati_equation(plant, weight
 
 def test_bryson_with_a_12_volt_limit_gives_r_1_over_144():
     w = bryson_weights([0.1, 2.0], 12.0)
-    assert w.R == pytest.approx(1 / 144)
+    assert pytest.approx(1 / 144) == w.R
     np.testing.assert_allclose(np.diag(w.Q), [100.0, 0.25])
     # errata 14: the thesis's R = 0.003 corresponds to an 18.3 V limit
     assert 1 / math.sqrt(THESIS_LQR.R) == pytest.approx(18.3, abs=0.05)
 
 
-@pytest.mark.parametrize("q,r,msg", [(np.eye(2), 0.0, "R must be"), (np.diag([1.0, -1.0]), 1.0, "semi-definite"),
-                                     (np.array([[1.0, 2.0], [0.0, 1.0]]), 1.0, "symmetric")])
+@pytest.mark.parametrize(
+    "q,r,msg",
+    [
+        (np.eye(2), 0.0, "R must be"),
+        (np.diag([1.0, -1.0]), 1.0, "semi-definite"),
+        (np.array([[1.0, 2.0], [0.0, 1.0]]), 1.0, "symmetric"),
+    ],
+)
 def test_lqr_weights_are_validated(q, r, msg):
     with pytest.raises(ConfigError, match=msg):
         LqrWeights(q, r)
@@ -175,7 +203,9 @@ def test_lqr_needs_detectability(plant):
 
 
 def test_thesis_eigenvalues_preset():
-    np.testing.assert_allclose(THESIS_EIGENVALUES, [-10000, -5.301, -0.387 + 0.8392j, -0.387 - 0.8392j, -0.7888])
+    np.testing.assert_allclose(
+        THESIS_EIGENVALUES, [-10000, -5.301, -0.387 + 0.8392j, -0.387 - 0.8392j, -0.7888]
+    )
 
 
 def test_poles_from_specs_and_polynomials():

@@ -1,0 +1,122 @@
+"""The phases of a session: a precomputed reference each, on a 1 ms grid.
+
+``settle`` (hold the established pose), ``home`` (a slow quintic to the motion's start),
+``cycle`` (the planned motion, all cycles) and ``return`` (back to the start pose).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cadel.model.plant import DeviceModel
+from cadel.trajectory.plan import MotorReference, Trajectory
+from cadel.trajectory.polynomial import Piece, quintic_coeffs
+
+if TYPE_CHECKING:
+    from cadel.session.plan import SessionPlan
+
+__all__ = [
+    "Phase",
+    "make_phase",
+    "move",
+    "settle_phase",
+    "static_phases",
+    "REFERENCE_GRID_S",
+    "PROFILE_ACCEL_FRACTION",
+    "HOME_TOLERANCE_RAD",
+    "MIN_MOVE_S",
+]
+
+#: Fraction of a profile piece spent accelerating: the trapezoid then peaks at the
+#: quintic's 15/8 x mean speed (T - t1 = 8/15 T).
+PROFILE_ACCEL_FRACTION = 7.0 / 15.0
+#: A start-pose error below this is "checked" and not homed [rad of elbow angle].
+HOME_TOLERANCE_RAD = math.radians(0.5)
+#: Shortest homing / return move [s].
+MIN_MOVE_S = 1.0
+#: Grid of the precomputed reference [s]; the loop takes the sample nearest to its
+#: clock's time, so the motion keeps the clock's time even when periods stretch.
+REFERENCE_GRID_S = 0.001
+
+
+@dataclass
+class Phase:
+    """One phase of a session: its motion and the motor reference on the 1 ms grid.
+
+    Attributes
+    ----------
+    name : str
+        ``settle``, ``home``, ``cycle`` or ``return``.
+    trajectory : Trajectory
+        The elbow motion of the phase.
+    ref : MotorReference
+        Motor-frame reference sampled every :data:`REFERENCE_GRID_S`.
+    duration_s : float
+        Duration [s].
+    profile_starts : list of (t_start_s, theta_end_rad, accel_time_s, total_time_s)
+        The moving pieces, for profile mode (consumed as they are sent).
+    """
+
+    name: str
+    trajectory: Trajectory
+    ref: MotorReference
+    duration_s: float
+    profile_starts: list[tuple[float, float, float, float]]  # (t_start, theta_end, t1, T)
+
+    def index(self, t_s: float) -> int:
+        """Index of the reference sample nearest to phase time ``t_s`` [s] (clamped)."""
+        return min(max(int(round(t_s / REFERENCE_GRID_S)), 0), len(self.ref.t_s) - 1)
+
+
+def make_phase(name: str, traj: Trajectory, model: DeviceModel) -> Phase:
+    """The phase ``name`` of motion ``traj`` on ``model`` (reference precomputed)."""
+    n = int(math.ceil(traj.duration_s / REFERENCE_GRID_S)) + 1
+    ref = traj.motor_reference(model, np.arange(n) * REFERENCE_GRID_S)
+    starts: list[tuple[float, float, float, float]] = []
+    for p in traj.pieces:
+        c = p.coeffs
+        if all(abs(v) < 1e-15 for v in c[1:]):
+            continue  # a pause: nothing to send
+        a_end = float(np.polynomial.polynomial.polyval(p.duration_s, c))
+        starts.append(
+            (
+                p.t_start_s,
+                float(model.geometry.motor_angle(a_end)),
+                PROFILE_ACCEL_FRACTION * p.duration_s,
+                p.duration_s,
+            )
+        )
+    return Phase(name, traj, ref, traj.duration_s, starts)
+
+
+def move(alpha0: float, alpha1: float, speed_rad_s: float) -> Trajectory:
+    """A rest-to-rest quintic of the elbow at a peak speed (15/8 of the mean)."""
+    dur = max(MIN_MOVE_S, 1.875 * abs(alpha1 - alpha0) / speed_rad_s)
+    return Trajectory((Piece(0.0, dur, quintic_coeffs(alpha0, alpha1, dur), "move"),))
+
+
+def static_phases(plan: SessionPlan) -> list[Phase]:
+    """The cycle phase and, if the motion ends away from its start, the return move."""
+    ses = plan.scenario.session
+    traj = plan.trajectory
+    phases = [make_phase("cycle", traj, plan.model)]
+    a_start = traj.start_angle_rad
+    a_end = float(traj.elbow(np.array([traj.duration_s])).alpha[0])
+    if abs(a_end - a_start) > 1e-9:
+        phases.append(
+            make_phase(
+                "return", move(a_end, a_start, math.radians(ses.homing_speed_deg_s)), plan.model
+            )
+        )
+    return phases
+
+
+def settle_phase(alpha0: float, duration_s: float, model: DeviceModel) -> Phase:
+    """Hold elbow angle ``alpha0`` [rad] for ``duration_s`` [s]."""
+    hold = (float(alpha0), 0.0, 0.0, 0.0, 0.0, 0.0)  # a constant quintic
+    traj = Trajectory((Piece(0.0, duration_s, hold, "settle"),))
+    return make_phase("settle", traj, model)

@@ -1,0 +1,487 @@
+"""Run a session: open the device, establish the pose, the phases, the verified stop.
+
+:func:`run_session` drives a :class:`~cadel.hardware.device.Device` through the phases
+(:mod:`cadel.session.phases`) with one :class:`~cadel.session.loop.ControlLoop`; see
+:mod:`cadel.session` for the whole sequence.  Time comes from one
+:class:`~cadel.clock.Clock`: the wall clock on the motors, a
+:class:`~cadel.clock.SimulatedClock` on :class:`~cadel.hardware.device.SimulatedDevice`
+and a :class:`~cadel.hardware.emulator.LockstepClock` on cadel's in-process emulator.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import math
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cadel.clock import Clock, SimulatedClock, WallClock
+from cadel.config import Scenario
+from cadel.hardware.calibration import Calibration
+from cadel.hardware.device import Device, DeviceInfo, DeviceState, SimulatedDevice, StopReport
+from cadel.hardware.log import LogWriter, check_log_path, log_columns
+from cadel.hardware.safety import Violation
+from cadel.kinds import Monitor
+from cadel.session.loop import ControlLoop
+from cadel.session.phases import (
+    HOME_TOLERANCE_RAD,
+    Phase,
+    make_phase,
+    move,
+    settle_phase,
+    static_phases,
+)
+from cadel.session.plan import SessionPlan, max_passive_speed_rad_s, prepare_session
+from cadel.session.pose import establish_pose
+from cadel.session.results import SessionProgress, SessionResult
+from cadel.session.signals import stop_on_signals
+from cadel.session.startpose import check_settle, precheck, start_violation
+
+__all__ = [
+    "run_session",
+    "emulated_port",
+    "EmulatedPort",
+    "default_log_path",
+    "AFTER_STOP_WATCH_S",
+    "NO_CONTROLLED_STOP",
+    "IN_PROCESS_LATENCY_TIMER_MS",
+]
+
+#: Monitors after which no controlled stop is tried (the bus or the servo cannot obey).
+NO_CONTROLLED_STOP = ("communication", "hardware-error", "watchdog")
+#: The SDK's latency timer for a port to an emulator in this process [ms]: the packet
+#: timeout becomes about 0.3 s, a guard against a dead emulator thread only (in lock-step
+#: a late answer costs wall time, never emulated time; a lost one costs the emulated
+#: time of the SDK's real 34 ms timeout, :data:`~cadel.hardware.emulator.LOCKSTEP_PACKET_TIMEOUT_S`).
+IN_PROCESS_LATENCY_TIMER_MS = 150.0
+
+
+@dataclass(frozen=True)
+class EmulatedPort:
+    """An in-process emulator of the scenario's device, in lock-step mode.
+
+    Attributes
+    ----------
+    port : str
+        Its pseudo-terminal.
+    emulator : Emulator
+    clock : LockstepClock
+        The host's clock (give it to the bus and the session).
+    latency_timer_ms : float
+        The SDK latency timer for the bus (:data:`IN_PROCESS_LATENCY_TIMER_MS`).
+    """
+
+    port: str
+    emulator: Any
+    clock: Any
+    latency_timer_ms: float = IN_PROCESS_LATENCY_TIMER_MS
+
+    def bus(self, baud: int):
+        """A :class:`~cadel.hardware.bus.DynamixelBus` on the emulator with its clock."""
+        from cadel.hardware.bus import DynamixelBus
+
+        return DynamixelBus(
+            self.port, baud, clock=self.clock, latency_timer_ms=self.latency_timer_ms
+        )
+
+
+@contextlib.contextmanager
+def emulated_port(plan: SessionPlan, pace: float = 1.0) -> Iterator[EmulatedPort]:
+    """Start an in-process emulator of the scenario's device in lock-step mode.
+
+    The emulated servos are coupled through the scenario's forearm, with wire timing;
+    their time is the host's (:class:`~cadel.hardware.emulator.LockstepClock`), so a
+    session on them gives the same result on an idle and on a busy machine.
+
+    Parameters
+    ----------
+    plan : SessionPlan
+    pace : float
+        1.0: emulated time runs at most as fast as real time (a demonstration a person
+        watches); 0: as fast as it computes (tests, batch runs).
+
+    The emulator's thread shares the interpreter lock with the SDK's busy-waiting
+    receive loop, so while it runs the interpreter switches threads every 0.5 ms
+    (``sys.setswitchinterval``, restored afterwards): that only makes it faster.
+    """
+    from cadel.hardware.emulator import Emulator, LockstepClock
+
+    ses = plan.scenario.session
+    emu = Emulator(
+        ids=list(ses.ids),
+        model=plan.model,
+        baud=ses.baud,
+        wire_timing=True,
+        coupled=True,
+        lockstep=True,
+    )
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    try:
+        emu.start()
+        yield EmulatedPort(emu.port, emu, LockstepClock(emu, pace=pace))
+    finally:
+        emu.stop()
+        sys.setswitchinterval(old_switch)
+
+
+def default_log_path(plan: SessionPlan) -> Path:
+    """``<session.log_dir>/session-<UTC time>-<mode>.jsonl``."""
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+    return Path(plan.scenario.session.log_dir) / f"session-{stamp}-{plan.mode}.jsonl"
+
+
+#: How long the session logs the servos after a stop that was not confirmed [s].
+AFTER_STOP_WATCH_S = 0.3
+
+
+def run_session(
+    scenario: Scenario | SessionPlan,
+    *,
+    device: Device | None = None,
+    log_path: str | Path | None = None,
+    progress: Callable[[SessionProgress], None] | None = None,
+    stop_request: threading.Event | None = None,
+    on_start: Callable[[SessionPlan, DeviceInfo], None] | None = None,
+    calibration: Calibration | None = None,
+    handle_signals: bool = False,
+    clock: Clock | None = None,
+    emulator_pace: float = 1.0,
+) -> SessionResult:
+    """Run a session (see :mod:`cadel.session`).
+
+    Parameters
+    ----------
+    scenario : Scenario or SessionPlan
+        The scenario (validated and planned here first) or an already prepared plan.
+    device : Device, optional
+        The motors; default: the bus on ``session.port``, or an in-process emulator when
+        the port is ``""``.
+    log_path : path, optional
+        The log file; default :func:`default_log_path`.  Checked before anything opens.
+    progress : callable, optional
+        Receives a :class:`SessionProgress` about 4 times a second.
+    stop_request : threading.Event, optional
+        Set it to stop the session in a controlled way (as Ctrl-C does).
+    on_start : callable, optional
+        Called with the plan and the device info once the device is open.
+    calibration : Calibration, optional
+        For a bus: the calibration to use instead of ``session.calibration_file``
+        (it is then not written back).
+    handle_signals : bool
+        Turn SIGTERM and SIGHUP into a controlled stop while the session runs (the CLI
+        sets it; main thread only).
+    clock : Clock, optional
+        The session's time.  Default: the device's own ``clock`` if it has one (a bus
+        given a :class:`~cadel.hardware.emulator.LockstepClock`), a
+        :class:`~cadel.clock.SimulatedClock` for a
+        :class:`~cadel.hardware.device.SimulatedDevice` (it runs as fast as it
+        computes), the emulator's lock-step clock for the in-process emulator, else the
+        wall clock.
+    emulator_pace : float
+        The in-process emulator only (no device, no port): 1.0 runs emulated time at
+        most at real time, 0 as fast as it computes.  Either way the result does not
+        depend on the machine's load.
+
+    Returns
+    -------
+    SessionResult
+
+    Raises
+    ------
+    ConfigError, CalibrationError, BusError
+        Before the torque goes on: a log file that cannot be written, no valid
+        calibration, servos that cannot be opened.
+    """
+    plan = scenario if isinstance(scenario, SessionPlan) else prepare_session(scenario)
+    ses = plan.scenario.session
+    path = check_log_path(Path(log_path) if log_path is not None else default_log_path(plan))
+    event = stop_request if stop_request is not None else threading.Event()
+    signals: list[str] = []
+    guard = stop_on_signals(event, signals) if handle_signals else contextlib.nullcontext()
+    hooks = _Hooks(progress, event, on_start, signals)
+    with guard:
+        if device is not None:
+            return _run(plan, device, path, hooks, None, calibration, _clock_for(device, clock))
+        from cadel.hardware.bus import DynamixelBus
+
+        if ses.port:
+            wall = clock if clock is not None else WallClock()
+            bus = DynamixelBus(
+                ses.port, ses.baud, clock=wall, latency_timer_ms=ses.latency_timer_ms
+            )
+            return _run(plan, bus, path, hooks, None, calibration, wall)
+        with emulated_port(plan, pace=emulator_pace) as emu:
+            return _run(plan, emu.bus(ses.baud), path, hooks, emu.emulator, calibration, emu.clock)
+
+
+@dataclass(frozen=True)
+class _Hooks:
+    """What the caller of :func:`run_session` listens and talks with."""
+
+    progress: Callable[[SessionProgress], None] | None
+    stop_request: threading.Event
+    on_start: Callable[[SessionPlan, DeviceInfo], None] | None
+    signals: list[str]
+
+
+def _clock_for(device: Device, clock: Clock | None) -> Clock:
+    """The clock of a session on a given device (see :func:`run_session`)."""
+    if clock is not None:
+        return clock
+    own = getattr(device, "clock", None)
+    if own is not None:
+        return own
+    return SimulatedClock() if isinstance(device, SimulatedDevice) else WallClock()
+
+
+def _run(
+    plan: SessionPlan,
+    dev: Device,
+    path: Path,
+    hooks: _Hooks,
+    emulator: Any,
+    calibration: Calibration | None,
+    clock: Clock,
+) -> SessionResult:
+    ses = plan.scenario.session
+    progress, stop_request, on_start, signals = (
+        hooks.progress,
+        hooks.stop_request,
+        hooks.on_start,
+        hooks.signals,
+    )
+    info = dev.open(plan.setup)
+    if emulator is not None:
+        info = DeviceInfo(
+            "emulator",
+            info.port,
+            info.baud,
+            info.model_numbers,
+            info.firmware,
+            info.warnings,
+            ("in-process emulator, coupled, wire timing, lock-step",),
+        )
+    log: LogWriter | None = None
+    enabled = False
+    loop: ControlLoop | None = None
+    cal_state: list[Calibration | None] = [None]
+    try:
+        pose_how, cal, cal_path = establish_pose(plan, dev, emulator, calibration)
+        cal_state[0] = cal
+        if cal is not None:
+
+            def before() -> None:  # the frame is uncertain until on_rebase
+                if cal_path is not None and cal_state[0] is not None:
+                    cal_state[0].marked_rebasing().save(cal_path)
+
+            def rebased(zero: tuple[int, ...]) -> None:
+                if cal_state[0] is not None:
+                    cal_state[0] = cal_state[0].with_zero_ticks(zero)
+                    if cal_path is not None:
+                        cal_state[0].save(cal_path)
+
+            dev.before_rebase = before  # type: ignore[attr-defined]
+            dev.on_rebase = rebased  # type: ignore[attr-defined]
+        if on_start is not None:
+            on_start(plan, info)
+        static = static_phases(plan)  # before the torque is on: no stall after it
+        header = {
+            "columns": list(log_columns(plan.setup.n_motors)),
+            "started_utc": _dt.datetime.now(_dt.UTC).isoformat(),
+            "source": plan.scenario.source,
+            "overrides": list(plan.scenario.overrides),
+            "scenario": plan.scenario.as_dict(),
+            "mode": plan.mode,
+            "controller": plan.controller_name,
+            "dt_s": plan.dt_s,
+            "cycles": plan.cycles,
+            "cycle_duration_s": plan.cycle_duration_s,
+            "trajectory_duration_s": plan.trajectory.duration_s,
+            "device": {
+                "kind": info.kind,
+                "port": info.port,
+                "baud": info.baud,
+                "model_numbers": list(info.model_numbers),
+                "firmware": list(info.firmware),
+                "ids": list(plan.setup.ids),
+                "mount_signs": list(plan.setup.mount_signs),
+                "zero_ticks": list(getattr(dev, "zero_ticks", ()) or ()),
+                "pose_established_by": pose_how,
+            },
+            "clock": {"kind": type(clock).__name__, "realtime": bool(clock.realtime)},
+            "disabled_monitors": sorted(plan.limits.disabled),
+            "warnings": list(info.warnings),
+            "gain_conversion": plan.gains.lines() if plan.gains else [],
+            "gains_table": dict(plan.gains.table) if plan.gains else {},
+        }
+        log = LogWriter(path, header)  # opened before the first byte that enables torque
+        if plan.limits.disabled:
+            log.event("monitors-disabled", monitors=sorted(plan.limits.disabled))
+        loop = ControlLoop(plan, dev, log, progress, stop_request, clock)
+        violation, interrupted, state = None, False, None
+        reason = "completed"
+        # the start pose is checked with the torque still off: a refusal moves nothing
+        violation, state = precheck(plan, loop)
+        if violation is None and stop_request.is_set():
+            interrupted = True
+        if violation is None and not interrupted:
+            enabled = True  # from the first torque write on, any failure stops the servos
+            dev.enable()
+            loop.restart_clock()
+            try:
+                violation, interrupted, state = _run_phases(plan, loop, static)
+            except KeyboardInterrupt:
+                interrupted = True
+                state = loop.last_state
+        if violation is not None:
+            reason = violation.reason
+            log.event(
+                "safety-stop", monitor=violation.monitor, reason=violation.reason, period=loop.k - 1
+            )
+        elif interrupted:
+            why = f"signal {signals[0]}" if signals else "Ctrl-C or a stop request"
+            reason = f"stopped by the operator ({why})"
+            log.event(
+                "interrupt",
+                reason=reason,
+                period=loop.k - 1,
+                signal=signals[0] if signals else None,
+            )
+        if (
+            enabled
+            and (violation is not None or interrupted)
+            and (violation is None or violation.monitor not in NO_CONTROLLED_STOP)
+        ):
+            try:
+                loop.controlled_stop(state)
+            except KeyboardInterrupt:
+                pass
+        if enabled:
+            report = dev.stop(
+                hold=ses.stop == "hold", max_passive_speed_rad_s=max_passive_speed_rad_s(plan.model)
+            )
+        else:  # the torque never went on
+            report = StopReport(
+                "torque-off",
+                (False,) * loop.n,
+                ("the torque never went on",),
+                confirmed=(True,) * loop.n,
+                ids=tuple(plan.setup.ids),
+            )
+        if not report.ok:
+            log.event(
+                "stop-not-confirmed",
+                servos=list(report.failed_ids),
+                messages=list(report.messages),
+                velocity_rad_s=list(report.velocity_rad_s),
+            )
+            with contextlib.suppress(KeyboardInterrupt):
+                loop.watch_after_stop(AFTER_STOP_WATCH_S)
+        problems = list(getattr(dev, "hook_problems", ()))
+        if problems:
+            log.event("calibration-not-updated", problems=problems)
+        summary = {
+            **loop.stats.summary(),
+            "periods": loop.k,
+            "max_tracking_error_elbow_deg": loop.max_err,
+            "stop_behaviour": report.summary_line(),
+            "stop_confirmed": report.ok,
+            "torque_on": list(report.torque_on),
+            "stop_messages": list(report.messages),
+            "calibration_problems": problems,
+        }
+        log.event(
+            "end",
+            reason=reason,
+            monitor=violation.monitor if violation else None,
+            interrupted=interrupted,
+            summary=summary,
+        )
+        return SessionResult(
+            path,
+            reason,
+            violation,
+            interrupted,
+            loop.k,
+            report,
+            info,
+            summary,
+            signal=signals[0] if signals else None,
+            calibration=cal_state[0],
+        )
+    except BaseException as err:
+        report = None
+        if enabled:
+            with contextlib.suppress(BaseException):
+                report = dev.stop(
+                    hold=False, max_passive_speed_rad_s=max_passive_speed_rad_s(plan.model)
+                )
+        if log is not None:
+            with contextlib.suppress(Exception):
+                log.event(
+                    "end",
+                    reason=f"internal error: {type(err).__name__}: {err}",
+                    monitor=None,
+                    interrupted=isinstance(err, KeyboardInterrupt),
+                    summary={
+                        "periods": loop.k if loop else 0,
+                        "stop_behaviour": report.summary_line()
+                        if report
+                        else ("unknown" if enabled else "the torque never went on"),
+                        "stop_confirmed": bool(report and report.ok) or not enabled,
+                    },
+                )
+        raise
+    finally:
+        if log is not None:
+            log.close()
+        dev.close()
+
+
+def _run_phases(
+    plan: SessionPlan, loop: ControlLoop, static: list[Phase]
+) -> tuple[Violation | None, bool, DeviceState | None]:
+    """Check the start pose, settle (hold it, check it), home if needed, the cycles, return."""
+    model = plan.model
+    ses = plan.scenario.session
+    state, problem, lost = loop.read()
+    if state is None:
+        v = loop.monitor.transaction_failed(problem, port_lost=lost)
+        return (
+            v or Violation(Monitor.COMMUNICATION, f"communication failure at the start: {problem}"),
+            False,
+            None,
+        )
+    loop.last_state = state
+    alpha0 = loop.monitor.elbow_angle(state)
+    a_start = plan.trajectory.start_angle_rad
+    v = start_violation(plan, loop, state)  # again with the torque on
+    if v is not None:
+        return v, False, state
+    seen: list[tuple[float, DeviceState]] = []
+    settle = settle_phase(alpha0, ses.settle_s, model)
+    loop.log.event("phase", phase="settle", period=loop.k, duration_s=settle.duration_s)
+    v, interrupted, st = loop.run_phase(settle, observe=lambda t, s: seen.append((t, s)))
+    if v is not None or interrupted:
+        return v, interrupted, st
+    v = check_settle(plan, loop.monitor, alpha0, seen)
+    if v is not None:
+        return v, False, loop.last_state
+    loop.log.event("start-pose-checked", elbow_angle_deg=math.degrees(alpha0), period=loop.k)
+    speed = math.radians(ses.homing_speed_deg_s)
+    phases: list[Phase] = []
+    if abs(alpha0 - a_start) > HOME_TOLERANCE_RAD:
+        phases.append(make_phase("home", move(alpha0, a_start, speed), model))
+    phases += static
+    for ph in phases:
+        loop.log.event("phase", phase=ph.name, period=loop.k, duration_s=ph.duration_s)
+        v, interrupted, st = loop.run_phase(ph)
+        if v is not None or interrupted:
+            return v, interrupted, st
+    return None, False, loop.last_state

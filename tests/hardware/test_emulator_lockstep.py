@@ -1,0 +1,127 @@
+"""The emulator's lock-step mode: emulated time is the host's, whatever the machine's load.
+
+Checked against hand calculations from the e-manual's packet layouts (wire time at the
+baud rate, Return Delay Time) and the SDK's packet timeout, and by running the same
+session twice, the second time beside a process that keeps a core busy: the logs must
+be equal bit for bit.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+
+import numpy as np
+import pytest
+from dynamixel_sdk import PacketHandler, PortHandler
+from hw_helpers import BAUD
+from session_helpers import run_on_emulator, short_scenario
+
+from cadel.errors import ConfigError
+from cadel.hardware.emulator import LOCKSTEP_PACKET_TIMEOUT_S, Emulator, LockstepClock
+from cadel.session import prepare_session
+
+#: Ping: instruction packet 10 bytes (header 4, ID, length 2, instruction, CRC 2); status
+#: 14 bytes (header 4, ID, length 2, 0x55, error, model number 2, firmware, CRC 2).
+PING_BYTES, PING_STATUS_BYTES = 10, 14
+
+
+def _ping(port: PortHandler, dxl_id: int = 1) -> int:
+    _, res, _ = PacketHandler(2.0).ping(port, dxl_id)
+    return res
+
+
+def test_emulated_time_stands_still_until_the_host_lets_it_pass():
+    with Emulator(ids=[1], baud=BAUD, lockstep=True) as emu:
+        t0 = emu.clock_s
+        time.sleep(0.2)  # wall time passes, emulated time does not
+        assert emu.clock_s == t0 and emu.time_s == 0.0
+        clock = LockstepClock(emu)
+        clock.sleep(0.0105)
+        assert clock.now() == pytest.approx(0.0105, abs=1e-12)
+        assert emu.time_s == pytest.approx(0.010, abs=1e-12)  # ten whole 1 ms control periods
+        clock.sleep_until(0.005)  # never backwards
+        assert clock.now() == pytest.approx(0.0105, abs=1e-12)
+    with Emulator(ids=[1], baud=BAUD) as rt, pytest.raises(ConfigError, match="lock-step"):
+        rt.advance_to(1.0)
+    with pytest.raises(ConfigError, match="lockstep=True"):
+        LockstepClock(Emulator(ids=[1], baud=BAUD))
+
+
+def test_an_exchange_costs_its_wire_time_and_a_lost_answer_the_sdk_timeout():
+    """Hand calculation at 1 Mbps, 10 bits per byte, Return Delay Time 250 (x 2 us)."""
+    with Emulator(ids=[1], baud=BAUD, lockstep=True, wire_timing=True) as emu:
+        port = PortHandler(emu.port)
+        assert port.setBaudRate(BAUD)
+        t0 = emu.clock_s
+        assert _ping(port) == 0
+        expect = (PING_BYTES + PING_STATUS_BYTES) * 10 / BAUD + 250 * 2e-6
+        assert emu.clock_s - t0 == pytest.approx(expect, abs=1e-9)
+        t1 = emu.clock_s
+        emu.drop_responses(1)
+        # no status packet: the SDK's timer starts when it has written the instruction (the
+        # adapter sends it meanwhile), so the host loses exactly its timeout
+        assert _ping(port) != 0
+        assert emu.clock_s - t1 == pytest.approx(LOCKSTEP_PACKET_TIMEOUT_S, abs=1e-9)
+        t2 = emu.clock_s
+        assert _ping(port, dxl_id=7) != 0  # nobody has ID 7: the host waits out its timeout
+        assert emu.clock_s - t2 == pytest.approx(LOCKSTEP_PACKET_TIMEOUT_S, abs=1e-9)
+        port.closePort()
+
+
+def _burn(stop) -> None:
+    while not stop.is_set():
+        sum(i * i for i in range(10_000))
+
+
+def test_a_session_is_the_same_bit_for_bit_on_a_busy_machine(tmp_path):
+    """The same session twice; during the second, two processes keep both cores busy.
+    Every logged number (the motion, the commands, the loop periods, the clock) agrees."""
+    sc = short_scenario("pwm", "pid-thesis")
+    quiet = run_on_emulator(sc, tmp_path / "quiet.jsonl")
+    stop = mp.Event()
+    burners = [mp.Process(target=_burn, args=(stop,), daemon=True) for _ in range(2)]
+    for b in burners:
+        b.start()
+    try:
+        busy = run_on_emulator(sc, tmp_path / "busy.jsonl")
+    finally:
+        stop.set()
+        for b in burners:
+            b.join(timeout=5)
+    assert quiet.result.completed and busy.result.completed
+    a, b = quiet.log.columns, busy.log.columns
+    assert quiet.log.n_rows == busy.log.n_rows > 400
+    for name in a:
+        x, y = a[name], b[name]
+        if x.dtype.kind == "f":
+            assert np.array_equal(x, y, equal_nan=True), name
+        else:
+            assert np.array_equal(x, y), name
+    assert quiet.log.end["summary"] == busy.log.end["summary"]
+
+
+def test_a_fault_waiting_for_a_condition_fires_at_the_same_emulated_instant(tmp_path):
+    """``each_period`` runs inside the emulator's control period: a fault keyed to the arm's
+    state (here: the first period past 10 deg of flexion) fires at the same emulated
+    time in every run."""
+    import math
+
+    fired: list[list[float]] = []
+    for k in range(2):
+        mark: list[float] = []
+
+        def inject(emu, plan, mark=mark) -> None:
+            def when(e) -> None:
+                if not mark and e.physics.elbow_angle_rad > math.radians(10.0):
+                    mark.append(e.time_s)
+                    e.raise_hardware_error(1)
+
+            emu.each_period(when)
+
+        out = run_on_emulator(short_scenario(), tmp_path / f"f{k}.jsonl", inject=inject, at_s=0.1)
+        assert out.result.violation is not None
+        assert out.result.violation.monitor == "hardware-error"
+        fired.append(mark)
+    assert fired[0] and fired[0] == fired[1]
+    assert prepare_session(short_scenario()).dt_s == 0.01
