@@ -641,8 +641,12 @@ def test_the_designs_are_bit_identical_to_the_old_code():
         assert run.stderr.startswith(str(src)), run.stderr  # the code meant ran
         return run.stdout.splitlines()
 
+    import cadel.control.factory as this
+
     here = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    old, new = gains({**here, "PYTHONPATH": str(BASE_SRC)}, BASE_SRC), gains(here, ROOT / "src")
+    # the new side is the cadel this test imports (src/ in a checkout, site-packages in CI)
+    installed = Path(this.__file__).parents[2]
+    old, new = gains({**here, "PYTHONPATH": str(BASE_SRC)}, BASE_SRC), gains(here, installed)
     n = sum(len(load_scenario(overrides=ov).controllers) for ov in _DESIGN_SCENARIOS)
     assert len(new) == n + len(_DESIGN_SCENARIOS) == 10 + 10 + 13 + 3
     assert new == old
