@@ -101,6 +101,16 @@ def test_importing_a_package_loads_none_of_its_heavy_submodules(package):
                 "quintic_coeffs": "cadel.trajectory.polynomial",
             },
         ),
+        ("cadel.sim", {"simulate": "cadel.sim.engine", "run_scenario": "cadel.sim.study"}),
+        (
+            "cadel.hardware",
+            {
+                "Emulator": "cadel.hardware.emulator",
+                "LockstepClock": "cadel.hardware.emulator",
+                "DynamixelBus": "cadel.hardware.bus",
+                "PwmCommand": "cadel.hardware.device",
+            },
+        ),
         (
             "cadel.control",
             {
@@ -123,7 +133,18 @@ def test_public_names_are_the_objects_of_their_defining_module(package, defining
         pkg.no_such_name  # noqa: B018
 
 
-@pytest.mark.parametrize("package", ["cadel", "cadel.config", "cadel.control", "cadel.trajectory"])
+@pytest.mark.parametrize(
+    "package",
+    [
+        "cadel",
+        "cadel.config",
+        "cadel.control",
+        "cadel.trajectory",
+        "cadel.sim",
+        "cadel.hardware",
+        "cadel.session",
+    ],
+)
 def test_all_names_resolve_and_none_is_a_module(package):
     import importlib
 
@@ -139,7 +160,9 @@ def test_all_names_resolve_and_none_is_a_module(package):
 
 
 def test_control_exports_the_names_it_exported_before():
-    """The 77 functions, classes and constants of the eager ``__init__`` (not its modules)."""
+    """The 77 functions, classes and constants of the eager ``__init__`` (not its modules),
+    less the two design figures, which moved to :mod:`cadel.report.design` (issue 10:
+    "design figures move to report/")."""
     import cadel.control as c
 
     before = {
@@ -148,12 +171,10 @@ def test_control_exports_the_names_it_exported_before():
         "Margins",
         "StepMetrics",
         "analyse",
-        "bode_figure",
         "closed_loop",
         "design_table",
         "loop_transfer",
         "margins",
-        "step_figure",
         "step_metrics",
         "step_response",
         "W_LAYOUT",
@@ -221,8 +242,11 @@ def test_control_exports_the_names_it_exported_before():
         "design_servo_poles",
         "place_poles",
     }
-    assert len(before) == 77
+    assert len(before) == 75
     assert set(c.__all__) == before
+    from cadel.report.design import bode_figure, step_figure
+
+    assert callable(bode_figure) and callable(step_figure)
 
 
 _CACHE_PROBE = """

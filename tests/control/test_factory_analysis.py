@@ -3,11 +3,12 @@ import math
 import matplotlib
 import pytest
 
-from cadel.control.analysis import analyse, bode_figure, design_table, step_figure
+from cadel.control.analysis import analyse, design_table
 from cadel.control.factory import METHODS, design_controller, validate_controller_spec
 from cadel.control.pid import THESIS_PID
 from cadel.errors import ConfigError
 from cadel.model.linear import motor_plant
+from cadel.report.design import bode_figure, step_figure
 
 matplotlib.use("Agg")
 

@@ -60,9 +60,10 @@ def design(scenario: Path | None, overrides: tuple[str, ...], out_dir: Path) -> 
     Example:
       cadel design --set specs.settling_time_s=0.2
     """
-    from cadel.control.analysis import analyse, bode_figure, measurement_delay_samples, step_figure
+    from cadel.control.analysis import analyse, measurement_delay_samples
     from cadel.control.factory import design_all
     from cadel.model import DeviceModel
+    from cadel.report.design import bode_figure, step_figure
     from cadel.report.figures import save_figure
 
     sc = load(scenario, overrides)
