@@ -42,7 +42,7 @@ LAYERS = (
     "report",
     "cli",
 )
-BASE_MODULES = {"errors", "units", "clock", "io", "kinds", "_version", "_jit"}
+BASE_MODULES = {"errors", "units", "clock", "io", "kinds", "_version", "_lazy", "_jit"}
 ROOT = Path(__file__).resolve().parents[1] / "src" / "cadel"
 #: Longest module without a stated reason [lines].
 MAX_LINES = 500

@@ -12,9 +12,9 @@ the names below are imported from their subpackage on first use (PEP 562).
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from cadel._lazy import lazy_exports
 from cadel._version import __version__
 
 #: public name -> the module it comes from
@@ -29,13 +29,4 @@ if TYPE_CHECKING:
     from cadel.config import Scenario, load_scenario
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'cadel' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY, __all__)

@@ -10,8 +10,9 @@ command that never reads a scenario (``cadel --version``) does not load pydantic
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from cadel._lazy import lazy_exports
 
 #: public name -> the submodule of :mod:`cadel.config` that defines it
 _EXPORTS: dict[str, str] = {
@@ -37,14 +38,4 @@ if TYPE_CHECKING:
     from cadel.config.scenario import Scenario, default_scenario_text, load_scenario
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'cadel.config' has no attribute {name!r}")
-    value = getattr(import_module(f"cadel.config.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, __all__)

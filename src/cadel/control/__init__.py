@@ -13,8 +13,9 @@ matplotlib for modules that do not need them.
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from cadel._lazy import lazy_exports
 
 #: public name -> the submodule of :mod:`cadel.control` that defines it
 _EXPORTS: dict[str, str] = {
@@ -284,14 +285,4 @@ if TYPE_CHECKING:
     )
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'cadel.control' has no attribute {name!r}")
-    value = getattr(import_module(f"cadel.control.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, __all__)

@@ -6,8 +6,9 @@ the package stays light.
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from cadel._lazy import lazy_exports
 
 #: public name -> the module it comes from
 _LAZY = {
@@ -47,13 +48,4 @@ if TYPE_CHECKING:
     from cadel.sim.study import RunOutcome, plant_model, run_scenario
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY, __all__)

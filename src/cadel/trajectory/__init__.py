@@ -12,8 +12,9 @@ module needs.
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from cadel._lazy import lazy_exports
 
 #: public name -> the submodule of :mod:`cadel.trajectory` that defines it
 _EXPORTS: dict[str, str] = {
@@ -49,14 +50,4 @@ if TYPE_CHECKING:
     from cadel.trajectory.polynomial import Piece, quintic_coeffs, via_point_coeffs
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'cadel.trajectory' has no attribute {name!r}")
-    value = getattr(import_module(f"cadel.trajectory.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, __all__)
