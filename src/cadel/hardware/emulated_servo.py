@@ -68,6 +68,22 @@ from cadel.hardware.protocol import ALERT_BIT, ErrorCode
 from cadel.hardware.xl430 import HardwareErrorBit, MovingStatusBit, OperatingMode
 from cadel.model.motor import present_load_fraction
 
+#: Addresses of the one-byte items the firmware reads and writes every period, by name
+#: (from :data:`cadel.hardware.xl430.ITEMS`: no raw address in the firmware).
+A_ID = xl430.ITEMS["id"].address
+A_BAUD_RATE = xl430.ITEMS["baud_rate"].address
+A_RETURN_DELAY_TIME = xl430.ITEMS["return_delay_time"].address
+A_DRIVE_MODE = xl430.ITEMS["drive_mode"].address
+A_OPERATING_MODE = xl430.ITEMS["operating_mode"].address
+A_SHUTDOWN = xl430.ITEMS["shutdown"].address
+A_TORQUE_ENABLE = xl430.ITEMS["torque_enable"].address
+A_STATUS_RETURN_LEVEL = xl430.ITEMS["status_return_level"].address
+A_REGISTERED_INSTRUCTION = xl430.ITEMS["registered_instruction"].address
+A_HARDWARE_ERROR_STATUS = xl430.ITEMS["hardware_error_status"].address
+A_BUS_WATCHDOG = xl430.ITEMS["bus_watchdog"].address
+A_MOVING = xl430.ITEMS["moving"].address
+A_MOVING_STATUS = xl430.ITEMS["moving_status"].address
+
 #: Control period of the emulated firmware [s] (assumption, not published).
 CONTROL_PERIOD_S = 0.001
 #: Present Load magnitude that counts as overload [0.1 %].
@@ -199,22 +215,22 @@ class EmulatedServo:
     @property
     def id(self) -> int:
         """Present ID."""
-        return self.mem[7]
+        return self.mem[A_ID]
 
     @property
     def torque_on(self) -> bool:
         """Torque Enable(64) = 1."""
-        return self.mem[64] == 1
+        return self.mem[A_TORQUE_ENABLE] == 1
 
     @property
     def hardware_error(self) -> int:
         """Hardware Error Status(70)."""
-        return self.mem[70]
+        return self.mem[A_HARDWARE_ERROR_STATUS]
 
     @property
     def alert(self) -> bool:
         """True while a hardware error is latched (alert bit in every status packet)."""
-        return self.mem[70] != 0
+        return self.mem[A_HARDWARE_ERROR_STATUS] != 0
 
     def error_byte(self, code: int = ErrorCode.NONE) -> int:
         """Status ERR byte for an error number, with the alert bit if needed."""
@@ -222,25 +238,25 @@ class EmulatedServo:
 
     def return_delay_s(self) -> float:
         """Return Delay Time [s]."""
-        return xl430.return_delay_s(self.mem[9])
+        return xl430.return_delay_s(self.mem[A_RETURN_DELAY_TIME])
 
     def baud(self) -> int:
         """Baud rate of Baud Rate(8) [bit/s]."""
-        return xl430.BAUD_RATES.get(self.mem[8], 57_600)
+        return xl430.BAUD_RATES.get(self.mem[A_BAUD_RATE], 57_600)
 
     def rebooting(self, now_s: float) -> bool:
         """True while the servo restarts after REBOOT (it does not listen)."""
         return now_s < self.fw.rebooting_until_s
 
     def _load_defaults(self, keep_id: bool, keep_baud: bool) -> None:
-        old_id, old_baud = self.mem[7], self.mem[8]
+        old_id, old_baud = self.mem[A_ID], self.mem[A_BAUD_RATE]
         for it in xl430.CONTROL_TABLE:
             if it.default is not None:
                 self.set(it, it.default)
         if keep_id:
-            self.mem[7] = old_id
+            self.mem[A_ID] = old_id
         if keep_baud:
-            self.mem[8] = old_baud
+            self.mem[A_BAUD_RATE] = old_baud
 
     # ------------------------------------------------------------ host read/write
     def read(self, address: int, length: int) -> tuple[int, bytes]:
@@ -287,11 +303,14 @@ class EmulatedServo:
             return ErrorCode.DATA_RANGE
         if name == "secondary_id" and 252 < value < 255:
             return ErrorCode.DATA_RANGE
-        if name in ("goal_pwm", "goal_velocity", "goal_position") and self.mem[98] == 0xFF:
+        if (
+            name in ("goal_pwm", "goal_velocity", "goal_position")
+            and self.mem[A_BUS_WATCHDOG] == 0xFF
+        ):
             return ErrorCode.DATA_RANGE  # bus watchdog tripped: goals are locked
-        if name == "profile_acceleration" and self.mem[10] & 0x04 and value > 32737:
+        if name == "profile_acceleration" and self.mem[A_DRIVE_MODE] & 0x04 and value > 32737:
             return ErrorCode.DATA_RANGE
-        if name == "profile_velocity" and self.mem[10] & 0x04 and value > 32737:
+        if name == "profile_velocity" and self.mem[A_DRIVE_MODE] & 0x04 and value > 32737:
             return ErrorCode.DATA_RANGE
         if name == "goal_pwm":
             lim = self["pwm_limit"]
@@ -302,7 +321,7 @@ class EmulatedServo:
             if not -lim <= value <= lim:
                 return ErrorCode.DATA_LIMIT
         if name == "goal_position":
-            if self.mem[11] == OperatingMode.POSITION:
+            if self.mem[A_OPERATING_MODE] == OperatingMode.POSITION:
                 if not self["min_position_limit"] <= value <= self["max_position_limit"]:
                     return ErrorCode.DATA_LIMIT
             elif not -1_048_575 <= value <= 1_048_575:
@@ -337,7 +356,7 @@ class EmulatedServo:
             if old and self.output.torque_stuck == "on":
                 self["torque_enable"] = 1  # acknowledged, never applied (injected fault)
                 return
-            if new and self.hardware_error & self.mem[63]:
+            if new and self.hardware_error & self.mem[A_SHUTDOWN]:
                 self["torque_enable"] = 0  # only a reboot brings torque back
                 return
             if new != old:
@@ -357,7 +376,10 @@ class EmulatedServo:
             self._start_velocity_ramp(now_s)
         elif name == "goal_pwm":
             self._maybe_torque_on_by_goal(now_s)
-            if self.output.latched_pwm is not None and self.mem[11] == OperatingMode.PWM:
+            if (
+                self.output.latched_pwm is not None
+                and self.mem[A_OPERATING_MODE] == OperatingMode.PWM
+            ):
                 # a stuck output stage still obeys Goal PWM (in PWM mode it is the output)
                 self.output.latched_pwm = float(self["goal_pwm"])
         elif name == "bus_watchdog":
@@ -368,9 +390,9 @@ class EmulatedServo:
 
     def _maybe_torque_on_by_goal(self, now_s: float) -> None:
         if (
-            self.mem[10] & xl430.DriveModeBit.TORQUE_ON_BY_GOAL_UPDATE
+            self.mem[A_DRIVE_MODE] & xl430.DriveModeBit.TORQUE_ON_BY_GOAL_UPDATE
             and not self.torque_on
-            and not self.hardware_error & self.mem[63]
+            and not self.hardware_error & self.mem[A_SHUTDOWN]
         ):
             self["torque_enable"] = 1
 
@@ -396,7 +418,7 @@ class EmulatedServo:
     # --------------------------------------------------------- positions and frames
     @property
     def _dir(self) -> int:
-        return -1 if self.mem[10] & xl430.DriveModeBit.REVERSE else 1
+        return -1 if self.mem[A_DRIVE_MODE] & xl430.DriveModeBit.REVERSE else 1
 
     def _actual_ticks(self) -> float:
         """Continuous CCW encoder count [tick], multi-turn, before homing and reverse."""
@@ -434,7 +456,7 @@ class EmulatedServo:
         if not self.fw.profile.ongoing(now_ms):
             p0, v0 = float(self["position_trajectory"]), 0.0
         goal = float(self["goal_position"])
-        time_based = bool(self.mem[10] & xl430.DriveModeBit.TIME_BASED_PROFILE)
+        time_based = bool(self.mem[A_DRIVE_MODE] & xl430.DriveModeBit.TIME_BASED_PROFILE)
         pv = self["profile_velocity"]
         if not time_based and pv:
             pv = min(pv, self["velocity_limit"]) if self["velocity_limit"] else pv
@@ -442,19 +464,25 @@ class EmulatedServo:
             pv, self["profile_acceleration"], abs(goal - p0), time_based
         )
         self.fw.profile = prof.plan(now_ms, p0, v0, goal, v_max, a_max)
-        if self.torque_on and self.mem[11] != OperatingMode.PWM and self.fw.profile.ongoing(now_ms):
+        if (
+            self.torque_on
+            and self.mem[A_OPERATING_MODE] != OperatingMode.PWM
+            and self.fw.profile.ongoing(now_ms)
+        ):
             # the profile starts with the write: Moving and "profile ongoing" read 1 at once,
             # not only after the next control period
-            self.mem[123] = int(
-                (self.mem[123] & ~0x31) | MovingStatusBit.PROFILE_ONGOING | self.fw.profile.kind
+            self.mem[A_MOVING_STATUS] = int(
+                (self.mem[A_MOVING_STATUS] & ~0x31)
+                | MovingStatusBit.PROFILE_ONGOING
+                | self.fw.profile.kind
             )
-            self.mem[122] = 1
+            self.mem[A_MOVING] = 1
 
     def _start_velocity_ramp(self, now_s: float) -> None:
         now_ms = now_s * 1e3
         v0 = self._velocity_trajectory(now_ms)
         goal = self["goal_velocity"] * units.RAD_S_PER_VELOCITY_UNIT / units.RAD_PER_TICK * 1e-3
-        time_based = bool(self.mem[10] & xl430.DriveModeBit.TIME_BASED_PROFILE)
+        time_based = bool(self.mem[A_DRIVE_MODE] & xl430.DriveModeBit.TIME_BASED_PROFILE)
         a = prof.velocity_accel_limit(self["profile_acceleration"], goal, v0, time_based)
         self.fw.vprofile = prof.plan_velocity(now_ms, v0, goal, a)
         self.fw.vprofile_goal = goal
@@ -509,19 +537,23 @@ class EmulatedServo:
         if self.fw.overload_s >= OVERLOAD_TIME_S:
             bits |= HardwareErrorBit.OVERLOAD
         if bits:
-            self.mem[70] |= int(bits) & 0xFF
-        if self.mem[70] & self.mem[63] and self.torque_on and self.output.torque_stuck != "on":
+            self.mem[A_HARDWARE_ERROR_STATUS] |= int(bits) & 0xFF
+        if (
+            self.mem[A_HARDWARE_ERROR_STATUS] & self.mem[A_SHUTDOWN]
+            and self.torque_on
+            and self.output.torque_stuck != "on"
+        ):
             self._latch_output()
             self["torque_enable"] = 0
             self._hold_here(now_s)
 
     def watchdog(self, now_s: float) -> None:
         """Trip the bus watchdog if no instruction arrived within its time."""
-        wd = self.mem[98]
+        wd = self.mem[A_BUS_WATCHDOG]
         if wd in (0, 0xFF) or not self.torque_on:
             return
         if now_s - self.fw.last_rx_s > xl430.watchdog_s(wd):
-            self.mem[98] = 0xFF  # reads -1
+            self.mem[A_BUS_WATCHDOG] = 0xFF  # reads -1
             self["profile_velocity"] = 0
             self["profile_acceleration"] = 0
             self["goal_velocity"] = 0
@@ -537,7 +569,7 @@ class EmulatedServo:
         if self.fw.power_up_s is not None and now_s >= self.fw.power_up_s - 1e-9:
             self._power_up(now_s)
         now_ms = now_s * 1e3
-        mode = self.mem[11]
+        mode = self.mem[A_OPERATING_MODE]
         d = self._dir
         pwm_cap = min(abs(self["goal_pwm"]), self["pwm_limit"])
         moving_status = 0
@@ -597,8 +629,8 @@ class EmulatedServo:
         moving = abs(self["present_velocity"]) > self["moving_threshold"] or bool(
             moving_status & MovingStatusBit.PROFILE_ONGOING
         )
-        self.mem[122] = int(moving)
-        self.mem[123] = int(moving_status)
+        self.mem[A_MOVING] = int(moving)
+        self.mem[A_MOVING_STATUS] = int(moving_status)
         self["realtime_tick"] = int(now_ms) % 32768
         leads = -1 if self.output.leads_reversed else 1
         return leads * d * pwm / units.PWM_FULL_SCALE * self.supply_voltage_v
@@ -716,7 +748,7 @@ class EmulatedServo:
 
     def clear_multi_turn(self, now_s: float) -> int:
         """CLEAR: fold Present Position into one turn; Result Fail while moving."""
-        if self.mem[122]:
+        if self.mem[A_MOVING]:
             return ErrorCode.RESULT_FAIL
         self._fold_turns()
         self._hold_here(now_s)

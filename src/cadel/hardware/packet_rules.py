@@ -12,7 +12,11 @@ from collections.abc import Iterable
 
 from cadel.hardware import protocol as p
 from cadel.hardware import xl430
-from cadel.hardware.emulated_servo import EmulatedServo
+from cadel.hardware.emulated_servo import (
+    A_REGISTERED_INSTRUCTION,
+    A_STATUS_RETURN_LEVEL,
+    EmulatedServo,
+)
 from cadel.hardware.protocol import ErrorCode, Instruction
 
 __all__ = ["execute", "group_read", "status", "answers_awaited"]
@@ -37,7 +41,7 @@ def execute(
     def answer(
         s: EmulatedServo, code: int = ErrorCode.NONE, data: bytes = b"", level: int = 2
     ) -> None:
-        if not bcast and s.mem[68] >= level:
+        if not bcast and s.mem[A_STATUS_RETURN_LEVEL] >= level:
             out.append(status(s, code, data))
 
     if inst == Instruction.PING:
@@ -68,7 +72,7 @@ def execute(
                 code = s.check_write(address, data)
                 if not code:
                     s.fw.registered = (address, data)
-                    s.mem[69] = 1
+                    s.mem[A_REGISTERED_INSTRUCTION] = 1
             answer(s, code)
         return out
     if inst == Instruction.ACTION:
@@ -78,7 +82,7 @@ def execute(
                 continue
             address, data = s.fw.registered
             s.fw.registered = None
-            s.mem[69] = 0
+            s.mem[A_REGISTERED_INSTRUCTION] = 0
             code = s.write(address, data, now_s)
             answer(s, code)
         return out
@@ -152,7 +156,7 @@ def group_read(
     answers: list[tuple[EmulatedServo, int, bytes]] = []
     for i, address, length in items:
         s = by_id.get(i)
-        if s is None or i in seen or s.mem[68] < 1:
+        if s is None or i in seen or s.mem[A_STATUS_RETURN_LEVEL] < 1:
             continue
         seen.add(i)
         code, data = s.read(address, length)
