@@ -324,3 +324,21 @@ def test_encoder_is_read_when_power_returns():
     s.control(0.1)  # power back
     assert s["present_position"] == 4090 + 12 - units.TICKS_PER_REV
     assert s["goal_position"] == s["present_position"]
+
+
+def test_the_winding_temperature_follows_its_first_order_model():
+    """Closed form of ``C dT/dt = i^2 R - (T - T_amb)/R_th`` at constant current: the step
+    used by the emulated firmware converges to it (explicit Euler, 1 ms)."""
+    import math
+
+    from cadel.hardware.physics import ThermalParams, winding_temperature_step
+
+    th = ThermalParams()
+    i, r, t_end, dt = 1.4, 8.6, 30.0, 1e-3
+    temp = th.ambient_c
+    for _ in range(int(t_end / dt)):
+        temp = winding_temperature_step(temp, i, r, th, dt)
+    tau = th.resistance_k_per_w * th.capacitance_j_per_k
+    rise = i**2 * r * th.resistance_k_per_w
+    exact = th.ambient_c + rise * (1 - math.exp(-t_end / tau))
+    assert temp == pytest.approx(exact, rel=1e-3)

@@ -32,7 +32,7 @@ Assumptions where the e-manual is silent (fact sheet "Items I could not verify")
   :func:`cadel.model.motor.present_load_fraction` (the simulated device's too), the
   stall torque the emulator's (``PlantPhysics.stall_torque_nm``, i.e. the model's).
 * Temperature: first-order thermal model ``C dT/dt = i^2 R - (T - T_amb)/R_th``
-  (:class:`ThermalParams`).
+  (:class:`~cadel.hardware.physics.ThermalParams`, with the rest of the emulated physics).
 * Overload: ``|Present Load| >= 950`` for 1 s continuously (the firmware's threshold and
   time are not published).
 * Errors latch in Hardware Error Status whatever the Shutdown mask; only masked ones
@@ -64,6 +64,7 @@ from cadel import units
 from cadel.hardware import profile as prof
 from cadel.hardware import xl430
 from cadel.hardware.faults import OutputFaults
+from cadel.hardware.physics import ThermalParams, winding_temperature_step
 from cadel.hardware.protocol import ALERT_BIT, ErrorCode
 from cadel.hardware.xl430 import HardwareErrorBit, MovingStatusBit, OperatingMode
 from cadel.model.motor import present_load_fraction
@@ -94,29 +95,6 @@ OVERLOAD_TIME_S = 1.0
 FOLLOWING_ERROR_TICKS = 256
 #: In-position window [tick] for Moving Status bit 0.
 IN_POSITION_TICKS = 4
-
-
-@dataclass(frozen=True)
-class ThermalParams:
-    """First-order thermal model of one servo.
-
-    Parameters
-    ----------
-    ambient_c : float
-        Ambient temperature [degC].
-    resistance_k_per_w : float
-        Winding-to-ambient thermal resistance [K/W].
-    capacitance_j_per_k : float
-        Heat capacity of motor and case [J/K].
-
-    With the defaults a stalled XL430 (about 1.4 A through 8.6 ohm, 17 W) heats by about
-    1.7 K/s and reaches the 72 degC limit in well under a minute, while 0.3 A continuous
-    settles about 15 K above ambient (plausible values, not published by ROBOTIS).
-    """
-
-    ambient_c: float = 25.0
-    resistance_k_per_w: float = 20.0
-    capacitance_j_per_k: float = 10.0
 
 
 @dataclass
@@ -500,12 +478,8 @@ class EmulatedServo:
         """Take the measured motor state after a plant step and update the feedback items."""
         self.reading = reading
         self.supply_voltage_v = supply_voltage_v
-        th = self.thermal
-        heat_w = reading.current_a**2 * self.resistance_ohm
-        self.temperature_c += (
-            dt_s
-            * (heat_w - (self.temperature_c - th.ambient_c) / th.resistance_k_per_w)
-            / th.capacitance_j_per_k
+        self.temperature_c = winding_temperature_step(
+            self.temperature_c, reading.current_a, self.resistance_ohm, self.thermal, dt_s
         )
         self._refresh_present()
         self._check_errors(now_s, dt_s)

@@ -70,16 +70,11 @@ from typing import Any
 from cadel.errors import BusError, ConfigError
 from cadel.hardware import protocol as p
 from cadel.hardware import xl430
-from cadel.hardware.emulated_servo import (
-    CONTROL_PERIOD_S,
-    EmulatedServo,
-    MotorReading,
-    ThermalParams,
-)
+from cadel.hardware.emulated_servo import CONTROL_PERIOD_S, EmulatedServo, MotorReading
 from cadel.hardware.emulator_faults import FaultInjection
 from cadel.hardware.faults import FaultState, corrupt
 from cadel.hardware.packet_rules import answers_awaited, execute
-from cadel.hardware.physics import PlantPhysics
+from cadel.hardware.physics import PlantPhysics, ThermalParams
 from cadel.hardware.protocol import ErrorCode
 from cadel.hardware.pty_transport import PtyTransport
 from cadel.kinds import ResponseFault

@@ -7,6 +7,10 @@ unloaded motors) and converts between the plant's frame and each servo's:
 * the plant's angles are output-shaft angles, winding positive (flexion);
 * a servo's own CCW-positive angle is ``mount_sign * theta`` (+1 normal, -1 mirrored);
 * a servo's CCW-frame voltage ``v`` is applied to the plant as ``mount_sign * v``.
+
+The one piece of emulated physics that is not the plant's lives here too: each servo's
+winding temperature (:class:`ThermalParams`, :func:`winding_temperature_step`), which
+the emulated firmware reads as Present Temperature.
 """
 
 from __future__ import annotations
@@ -116,3 +120,45 @@ class PlantPhysics:
         the model's :meth:`~cadel.model.plant.DeviceModel.stall_torque_nm`, the one the
         simulated device scales its Present Load with too."""
         return self.model.stall_torque_nm(supply_voltage_v)
+
+
+@dataclass(frozen=True)
+class ThermalParams:
+    """First-order thermal model of one servo.
+
+    Parameters
+    ----------
+    ambient_c : float
+        Ambient temperature [degC].
+    resistance_k_per_w : float
+        Winding-to-ambient thermal resistance [K/W].
+    capacitance_j_per_k : float
+        Heat capacity of motor and case [J/K].
+
+    With the defaults a stalled XL430 (about 1.4 A through 8.6 ohm, 17 W) heats by about
+    1.7 K/s and reaches the 72 degC limit in well under a minute, while 0.3 A continuous
+    settles about 15 K above ambient (plausible values, not published by ROBOTIS).
+    """
+
+    ambient_c: float = 25.0
+    resistance_k_per_w: float = 20.0
+    capacitance_j_per_k: float = 10.0
+
+
+def winding_temperature_step(
+    temperature_c: float,
+    current_a: float,
+    resistance_ohm: float,
+    params: ThermalParams,
+    dt_s: float,
+) -> float:
+    """The winding temperature after ``dt_s`` [s] of ``current_a`` [A] (explicit Euler).
+
+    ``C dT/dt = i^2 R - (T - T_amb)/R_th`` (:class:`ThermalParams`); returns [degC].
+    """
+    heat_w = current_a**2 * resistance_ohm
+    return temperature_c + (
+        dt_s
+        * (heat_w - (temperature_c - params.ambient_c) / params.resistance_k_per_w)
+        / params.capacitance_j_per_k
+    )
