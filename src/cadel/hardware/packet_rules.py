@@ -12,12 +12,9 @@ from collections.abc import Iterable
 
 from cadel.hardware import protocol as p
 from cadel.hardware import xl430
-from cadel.hardware.emulated_servo import (
-    A_REGISTERED_INSTRUCTION,
-    A_STATUS_RETURN_LEVEL,
-    EmulatedServo,
-)
+from cadel.hardware.emulated_servo import EmulatedServo
 from cadel.hardware.protocol import ErrorCode, Instruction
+from cadel.hardware.register_table import A_REGISTERED_INSTRUCTION, A_STATUS_RETURN_LEVEL
 
 __all__ = ["execute", "group_read", "status", "answers_awaited"]
 
