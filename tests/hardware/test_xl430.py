@@ -122,3 +122,40 @@ def test_session_eeprom_is_the_e_manual_encoding_of_a_session_mode():
         xl430.session_eeprom("velocity", 1, 0.5)
     with pytest.raises(ConfigError, match="pwm_limit must be"):
         xl430.session_eeprom("pwm", 1, 1.2)
+
+
+def test_a_measured_divisor_changes_the_table_values_a_design_needs():
+    """A servo that divides KPP(TBL) by 256 (BAM's XL330) needs twice the table value of
+    the e-manual's /128 for the same gain: K_p = 20 V/rad at 12 V is KPP 2.2626 counts
+    per tick (20 * 2 pi / 4096 * 885 / 12): 289.6 -> 290 over 128, 579.2 -> 579 over 256."""
+    emanual = xl430.position_gains_from_pid(20.0, 0.0, 0.0, 12.0)
+    measured = xl430.position_gains_from_pid(
+        20.0, 0.0, 0.0, 12.0, divisors={"position_p_gain": 256}
+    )
+    assert emanual.table["position_p_gain"] == 290
+    assert measured.table["position_p_gain"] == 579
+    assert measured.divisors["position_p_gain"] == 256
+    assert "table 579 / 256" in measured.lines()[0]
+    assert xl430.gain_from_table("position_p_gain", 579, 256) == pytest.approx(579 / 256)
+
+
+def test_a_session_converts_its_pid_with_the_scenarios_servo_divisors():
+    from cadel.config import load_scenario
+    from cadel.session import prepare_session
+
+    ov = ["session.mode=position-stream"]
+    base = prepare_session(load_scenario(overrides=ov)).setup.position_gains
+    doubled = prepare_session(
+        load_scenario(overrides=[*ov, "device.servo.position_p_gain_divisor=256"])
+    ).setup.position_gains
+    assert base is not None and doubled is not None
+    assert abs(doubled["position_p_gain"] - 2 * base["position_p_gain"]) <= 1
+    assert doubled["position_d_gain"] == base["position_d_gain"]
+
+
+def test_a_bad_servo_divisor_names_the_field():
+    from cadel.config import load_scenario
+
+    with pytest.raises(ConfigError) as err:
+        load_scenario(overrides=["device.servo.position_p_gain_divisor=0"])
+    assert str(err.value).startswith("device.servo.position_p_gain_divisor must be >= 1")

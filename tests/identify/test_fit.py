@@ -136,10 +136,67 @@ def test_a_free_parameter_given_twice_is_refused(truth_log):
         output_error_fit(logs, [])
 
 
-def test_a_position_stream_log_is_refused_as_a_fit_log(tmp_path):
-    p = truth_logs.emulated_log(
-        tmp_path / "ps.jsonl", TRUTH, *SHORT[:1], "session.mode=position-stream"
-    )
+def test_a_profile_log_is_refused_as_a_fit_log(tmp_path):
+    p = truth_logs.emulated_log(tmp_path / "pr.jsonl", TRUTH, *SHORT[:1], "session.mode=profile")
     logs = load_logs([p])
-    with pytest.raises(ConfigError, match=r"ran in position-stream mode: the output-error fit"):
+    with pytest.raises(ConfigError, match=r"ran in profile mode: the servo's profile generator"):
         output_error_fit(logs, [parse_free("patient.forearm_mass_kg", logs[0].scenario)])
+
+
+@pytest.fixture(scope="module")
+def bam_logs(tmp_path_factory):
+    """bam-sin-t2 at two servo gains (KPP(TBL) 171 and 684, P only), position-stream, on
+    the true device whose firmware divides its P gain by 256 (the e-manual says 128)."""
+    from cadel.session.emulated import emulated_device
+    from cadel.session.experiments import plan_experiment, run_experiment
+
+    d = tmp_path_factory.mktemp("bam")
+    sc = load_scenario(overrides=["session.stop_duration_s=0.05", SHORT[2]])
+    dev = emulated_device(
+        sc,
+        overrides=[*truth_logs.truth_overrides(TRUTH), "emulator.position_p_gain_divisor=256"],
+    )
+    paths = []
+    for kp in (171, 684):
+        plan = plan_experiment(sc, "bam-sin-t2", [f"kp_table={kp}", "duration_s=8"])
+        (res,) = run_experiment(
+            plan,
+            log_path=d / f"bam-kp{kp}.jsonl",
+            emulator_pace=0.0,
+            emulator_in_process=True,
+            emulated_device=dev,
+        )
+        assert res.completed, res.reason
+        paths.append(res.log_path)
+    return load_logs(paths)
+
+
+def test_position_stream_logs_are_fitted_through_the_servos_loop(bam_logs):
+    """BAM's pipeline: only position-stream logs, their goals replayed through the servo's
+    position loop around each candidate; with the divisor the servo really uses (256,
+    as measured by cadel.identify.servo_loop) the fit finds the device."""
+    base = bam_logs[0].scenario.with_overrides(["device.servo.position_p_gain_divisor=256"])
+    segs = make_segments(bam_logs, 2.0)
+    assert segs.loop is not None and segs.loop.active.all()
+    fit = output_error_fit(bam_logs, [parse_free(k, base) for k in FREE], base=base)
+    for key, true in TRUTH.items():
+        tol = 0.02 if key.startswith("patient.") else 0.05
+        assert fit[key].value == pytest.approx(true, rel=tol), (key, fit[key])
+    assert fit.rms_final_rad < 1.5e-3 < 0.1 * fit.rms_initial_rad
+
+
+def test_the_e_manuals_divisor_cannot_explain_a_servo_that_divides_by_256(bam_logs):
+    """The same logs replayed with the e-manual's /128: the truth itself misses them by
+    degrees (the servo's loop is half as stiff as assumed), so the divisor must be
+    measured before the fit."""
+    sc = bam_logs[0].scenario.with_overrides(truth_logs.truth_overrides(TRUTH))
+    segs = make_segments(bam_logs, 2.0)
+    rms = {}
+    for div in (128, 256):
+        model = DeviceModel.from_scenario(
+            sc.with_overrides([f"device.servo.position_p_gain_divisor={div}"])
+        )
+        th, _ = replay(model, segs)
+        rms[div] = float(np.sqrt(np.mean((th - segs.theta_rad) ** 2)))
+    # about the encoder's step with the true divisor, 50x worse with the e-manual's
+    assert rms[256] < 1.5e-3 and rms[128] > 50 * rms[256], rms

@@ -239,3 +239,22 @@ def test_cadel_identify_reports_the_divisor_of_a_held_out_experiment(bam_log, tm
     assert "servo 2 P-gain divisor (bam.jsonl): " in stdout and "-> 256 (e-manual 128)" in stdout
     loops = json.loads((out / "fit.json").read_text())["servo_loop"]
     assert [r["divisor_exact"] for r in loops] == [256, 256]
+
+
+def test_cadel_identify_fits_a_bam_log_with_the_divisor_it_measured(bam_log, tmp_path, capsys):
+    """A position-stream log to fit: its divisor (256) is measured first, the fit replays
+    the log through the servo's loop with it, and the calibrated scenario carries it."""
+    from cadel.cli.main import main
+    from cadel.config import load_scenario
+
+    out = tmp_path / "id"
+    code = main(["identify", str(bam_log), "--free", "patient.forearm_mass_kg", "--out", str(out)])
+    stdout = capsys.readouterr().out
+    assert code == 0, stdout
+    text = (out / "calibrated.toml").read_text()
+    assert "# measured: the servos' position loop divides KPP(TBL) by 256" in text
+    sc = load_scenario(out / "calibrated.toml")
+    assert sc.device.servo.position_p_gain_divisor == 256
+    # the emulated forearm is the scenario's (1.6 kg): found through the servo's loop
+    assert sc.patient.forearm_mass_kg == pytest.approx(1.6, rel=0.02)
+    assert "Servo P-gain divisor 256 measured in bam.jsonl" in (out / "report.html").read_text()

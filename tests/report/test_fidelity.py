@@ -3,17 +3,18 @@ datasheet model.
 
 The logs are sessions on cadel's lock-step emulator carrying a "true" device other than
 the scenario's (as in tests/identify/test_fit.py): a pwm-mode log to fit and a
-position-stream log of the same truth held out.  The servo-loop PWM prediction is
-checked against the emulator's own firmware (cadel.hardware.emulated_servo, another
-implementation of the e-manual's position law): with the true device it reproduces the
-logged Present PWM.  The metrics are checked against hand calculations and an AR(1)
+position-stream log of the same truth held out.  The servo-loop prediction of a
+position-stream log (the replay's batch through cadel.model.servo's law) is checked
+against the emulated servos' Present PWM (the same law run by the emulator's firmware
+one tick at a time, with its register table, sensing and goal handling; the law itself
+is checked by hand in tests/model/test_servo.py): with the true device it reproduces
+the logged PWM.  The metrics are checked against hand calculations and an AR(1)
 process's closed-form autocorrelation; the page is parsed with :mod:`html.parser`.
 """
 
 from __future__ import annotations
 
 import base64
-import json
 import math
 from html.parser import HTMLParser
 
@@ -24,7 +25,7 @@ from identify import truth_logs
 
 from cadel.identify.fit import output_error_fit, parse_free
 from cadel.identify.logdata import load_logs
-from cadel.identify.replay import make_segments
+from cadel.identify.replay import make_segments, replay_outputs
 from cadel.model.plant import DeviceModel
 from cadel.report.fidelity import (
     LogComparison,
@@ -33,7 +34,6 @@ from cadel.report.fidelity import (
     fidelity_html,
     pooled_errors,
     residual_autocorrelation,
-    servo_loop_pwm,
 )
 
 TRUTH = {
@@ -67,10 +67,9 @@ def comparisons(logs, fitted):
         "calibrated": fitted.model,
         "datasheet": DeviceModel.from_scenario(logs[0].scenario),
     }
-    gains = json.loads(logs[1].path.read_text().splitlines()[0])["gains_table"]
     return [
         compare_log(logs[0], models, role="fit", segment_s=2.0),
-        compare_log(logs[1], models, role="held-out", segment_s=2.0, gains_table=gains),
+        compare_log(logs[1], models, role="held-out", segment_s=2.0),
     ]
 
 
@@ -116,15 +115,14 @@ def _segments_stub(L, S):
 
 def test_the_servo_loop_reproduces_the_emulated_firmwares_pwm_with_the_true_device(logs):
     lg = logs[1]
-    gains = json.loads(lg.path.read_text().splitlines()[0])["gains_table"]
     segs = make_segments([lg], 2.0)
     rows = segs.start_row[None, :] + 1 + np.arange(segs.length)[:, None]
     measured = lg.pwm_duty[rows].mean(axis=2)
     truth = DeviceModel.from_scenario(
         lg.scenario.with_overrides([f"{k}={v!r}" for k, v in TRUTH.items()])
     )
-    true_pwm = servo_loop_pwm(truth, lg, segs, gains)
-    data_pwm = servo_loop_pwm(DeviceModel.from_scenario(lg.scenario), lg, segs, gains)
+    true_pwm = replay_outputs(truth, segs).pwm_duty.mean(axis=2)
+    data_pwm = replay_outputs(DeviceModel.from_scenario(lg.scenario), segs).pwm_duty.mean(axis=2)
     span = np.ptp(measured)
     nrmse_true = np.sqrt(np.mean((true_pwm - measured) ** 2)) / span
     nrmse_data = np.sqrt(np.mean((data_pwm - measured) ** 2)) / span

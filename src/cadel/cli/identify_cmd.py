@@ -187,7 +187,6 @@ def identify_logs(
                 f"{value} in none of the {len(given)} logs given"
             )
         held_idx |= hit
-    gains = {id(lg): h.get("gains_table") for lg, h in zip(logs, headers, strict=True)}
     fit_logs = [lg for i, lg in enumerate(logs) if i not in held_idx]
     held_logs = [lg for i, lg in enumerate(logs) if i in held_idx]
     if not fit_logs:
@@ -225,6 +224,12 @@ def identify_logs(
                 f"free parameter {p.key} is not a device or patient value: cadel identify "
                 "fits only the device and patient tables"
             )
+    # the servo's P divisor, measured from the position-stream logs to fit (P only), is
+    # the one their replay through the servo's loop uses, and the calibrated scenario's
+    servo = _servo_loops([*fit_logs, *held_logs])
+    base, measured, divisor_note, divisor_found = _with_measured_divisor(
+        base, servo, {lg.name for lg in fit_logs}, fit_logs
+    )
     fit = output_error_fit(
         fit_logs,
         free,
@@ -241,7 +246,6 @@ def identify_logs(
             role="fit",
             segment_s=segment_s,
             phases=phases,
-            gains_table=gains[id(lg)],
         )
         for lg in fit_logs
     ]
@@ -253,7 +257,6 @@ def identify_logs(
                 role="held-out",
                 segment_s=segment_s,
                 phases=None,  # every row of a held-out log is unseen
-                gains_table=gains[id(lg)],
             )
         )
     if hold.phases:
@@ -266,7 +269,6 @@ def identify_logs(
                     role="held-out",
                     segment_s=segment_s,
                     phases=hold.phases,
-                    gains_table=gains[id(lg)],
                 )
             except ConfigError:
                 continue  # this log holds no segment of the held-out phases
@@ -300,10 +302,16 @@ def identify_logs(
         "the standard errors assume independent residuals (lag-1 autocorrelation "
         f"{fit.residual_autocorrelation:.2f}), so they are optimistic.",
     ]
-    servo = _servo_loops([*fit_logs, *held_logs])
-    toml_text = calibrated_scenario_text(base_text, fit, fit_names, header=header_lines)
+    if divisor_note:
+        header_lines.append(divisor_note)
+    toml_text = calibrated_scenario_text(
+        base_text, fit, fit_names, header=header_lines, measured=measured
+    )
     report = fidelity_html(
-        fit, comparisons, base_source=base_source, notes=[r["sentence"] for r in servo]
+        fit,
+        comparisons,
+        base_source=base_source,
+        notes=[r["sentence"] for r in servo] + ([divisor_note] if divisor_note else []),
     )
     ac = residual_autocorrelation([c for c in comparisons if c.role == "fit"])
     payload = _payload(
@@ -321,6 +329,11 @@ def identify_logs(
         total_wall_time_s=time.perf_counter() - started,
     )
     payload["servo_loop"] = [{k: v for k, v in r.items() if k != "sentence"} for r in servo]
+    payload["servo_divisor"] = {
+        "position_p_gain_divisor": int(base.device.servo.position_p_gain_divisor),
+        "measured_in_fit_logs": divisor_found,
+        "note": divisor_note,
+    }
     return Identification(
         fit,
         tuple(comparisons),
@@ -387,6 +400,65 @@ def _servo_loops(logs: Sequence[IdentLog]) -> list[dict[str, Any]]:
                 }
             )
     return out
+
+
+DIVISOR_KEY = "device.servo.position_p_gain_divisor"
+
+
+def _with_measured_divisor(
+    base: Scenario,
+    servo: Sequence[dict[str, Any]],
+    fit_names: set[str],
+    fit_logs: Sequence[IdentLog],
+) -> tuple[Scenario, dict[str, str], str, int | None]:
+    """``base`` with the P-gain divisor the fit logs measured (:func:`_servo_loops`), the
+    calibrated scenario's comment for it (when it changed), a sentence for the report
+    ('' if none) and the divisor measured (None if none).
+
+    Raises
+    ------
+    ConfigError
+        The fit logs' servos measure different divisors (one device has one firmware).
+    """
+    from cadel.errors import ConfigError
+
+    found = {
+        int(r["divisor_exact"]): r["log"]
+        for r in servo
+        if r["log"] in fit_names and r.get("divisor_exact")
+    }
+    assumed = int(base.device.servo.position_p_gain_divisor)
+    looped = [lg.name for lg in fit_logs if lg.mode == "position-stream"]
+    if len(found) > 1:
+        a, b = sorted(found)[:2]
+        raise ConfigError(
+            f"the servos' P-gain divisor is {a} in {found[a]} and {b} in {found[b]}: the "
+            "logs to fit come from different firmware (fit each device on its own logs)"
+        )
+    if not found:
+        note = (
+            f"The position-stream logs ({', '.join(looped)}) are replayed through the "
+            f"servo's loop with {DIVISOR_KEY} = {assumed}, as the scenario assumes: no log "
+            "to fit measured it (the bam-* experiments do)."
+            if looped
+            else ""
+        )
+        return base, {}, note, None
+    (div,) = found
+    names = sorted({r["log"] for r in servo if r["log"] in fit_names and r.get("divisor_exact")})
+    why = (
+        f"measured: the servos' position loop divides KPP(TBL) by {div} (the power of two "
+        f"nearest the P gain measured from Goal Position, Present Position and Present PWM "
+        f"in {', '.join(names)}); was {assumed}"
+    )
+    note = (
+        f"Servo P-gain divisor {div} measured in {', '.join(names)} (the scenario assumed "
+        f"{assumed}); the fit replays the position-stream logs with it and the calibrated "
+        "scenario carries it."
+    )
+    if div == assumed:
+        return base, {}, note, div
+    return base.with_overrides([f"{DIVISOR_KEY}={div}"]), {DIVISOR_KEY: why}, note, div
 
 
 def _free_parameters(specs: Sequence[str], base: Scenario) -> list[FreeParameter]:
@@ -670,5 +742,8 @@ def summary_lines(ident: Identification, out_dir: Path) -> list[str]:
             if r.get("motor")
             else f"servo P-gain divisor not measured in {r['log']}: {r['error']}"
         )
+    note = ident.payload.get("servo_divisor", {}).get("note")
+    if note:
+        lines.append(note)
     lines.append(f"wrote {out_dir}/calibrated.toml, report.html and fit.json")
     return lines

@@ -276,6 +276,32 @@ class FrictionSection(_Section):
         return self
 
 
+class ServoSection(_Section):
+    """What cadel assumes the servos' firmware does (the ``[device.servo]`` table).
+
+    The divisors of the Position PID gains, internal gain = table value / divisor: the
+    host converts a PID design into table values with them (position-stream mode,
+    :func:`cadel.hardware.xl430.position_gains_from_pid`) and the identification replays
+    a position-stream log through the servo's loop with them
+    (:func:`cadel.identify.replay.replay`).  The defaults are the e-manual's (KPP =
+    KPP(TBL)/128, KPI = KPI(TBL)/65536, KPD = KPD(TBL)/16); Rhoban's BAM (ICRA 2025)
+    measured /256 for the P gain of an XL330, and ``cadel identify`` measures the P
+    divisor from the ``bam-*`` experiments and writes it here in the calibrated scenario.
+    What cadel's emulated servos really divide by is ``[emulator]``'s, a separate truth.
+    """
+
+    position_p_gain_divisor: StrictInt = Field(GAIN_DIVISORS["position_p_gain"], ge=1, le=2**24)
+    position_i_gain_divisor: StrictInt = Field(GAIN_DIVISORS["position_i_gain"], ge=1, le=2**24)
+    position_d_gain_divisor: StrictInt = Field(GAIN_DIVISORS["position_d_gain"], ge=1, le=2**24)
+
+    def gain_divisors(self) -> dict[str, int]:
+        """The divisors by gain item name (``"position_p_gain": 128`` ...)."""
+        return {
+            name: getattr(self, f"{name}_divisor")
+            for name in ("position_p_gain", "position_i_gain", "position_d_gain")
+        }
+
+
 class DeviceSection(_Section):
     n_motors: StrictInt = Field(2, ge=1, le=8)
     supply_voltage_v: StrictFloat = Field(12.0, ge=6.5, le=12.0)
@@ -292,6 +318,7 @@ class DeviceSection(_Section):
     pulley: PulleySection = PulleySection()
     cable: CableSection = CableSection()
     friction: FrictionSection = FrictionSection()
+    servo: ServoSection = ServoSection()
 
     @field_validator("gravity_m_s2")
     @classmethod
@@ -720,9 +747,10 @@ class EmulatorSection(_Section):
 
     These values are used ONLY by cadel's emulator (``cadel emulate``, and ``cadel run``
     without a port): the designer, the simulator and the host's conversions (the gains a
-    session writes into the servos, the calibration) keep the e-manual's values.  That
-    is the point: a session on an emulator whose servos divide their P gain by 256 meets
-    the servo an identification must find, not the one cadel assumes.
+    session writes into the servos, the calibration) keep what ``[device.servo]``
+    assumes (the e-manual's by default).  That is the point: a session on an emulator
+    whose servos divide their P gain by 256 meets the servo an identification must
+    find, not the one cadel assumes.
 
     The defaults are the e-manual's, so a scenario without the table emulates the
     servo the e-manual describes.

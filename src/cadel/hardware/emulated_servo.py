@@ -93,6 +93,7 @@ from cadel.hardware.register_table import (
 )
 from cadel.hardware.xl430 import HardwareErrorBit, MovingStatusBit, OperatingMode
 from cadel.model.motor import present_load_fraction
+from cadel.model.servo import clamp_integral, position_loop
 
 #: Control period of the emulated firmware [s] (assumption, not published).
 CONTROL_PERIOD_S = 0.001
@@ -543,7 +544,7 @@ class EmulatedServo(RegisterTable):
             e_v = v_units - self["present_velocity"]
             kvp = self._gain("velocity_p_gain")
             kvi = self._gain("velocity_i_gain")
-            self.fw.integ = self._clamp_integ(self.fw.integ + e_v, kvi, pwm_cap)
+            self.fw.integ = clamp_integral(self.fw.integ + e_v, kvi, pwm_cap)
             pwm = kvp * e_v + kvi * self.fw.integ
             if self.fw.vprofile.segments and now_ms < self.fw.vprofile.end_ms:
                 moving_status |= _PROFILE_ONGOING | _PROFILE_TRAPEZOIDAL
@@ -562,13 +563,16 @@ class EmulatedServo(RegisterTable):
             kpd = self._gain("position_d_gain")
             kff1 = self._gain("feedforward_1st_gain")
             kff2 = self._gain("feedforward_2nd_gain")
-            self.fw.integ = self._clamp_integ(self.fw.integ + e, kpi, pwm_cap)
-            pwm = (
-                kpp * e
-                + kpi * self.fw.integ
-                + kpd * (e - self.fw.e_prev)
-                + kff1 * v_des
-                + kff2 * a_des
+            # the one firmware law (cadel.model.servo), as the replays of a log run it
+            pwm, self.fw.integ = position_loop(
+                e,
+                self.fw.e_prev,
+                self.fw.integ,
+                kpp,
+                kpi,
+                kpd,
+                pwm_cap,
+                kff1 * v_des + kff2 * a_des,
             )
             self.fw.e_prev = e
             if ongoing:
@@ -646,13 +650,6 @@ class EmulatedServo(RegisterTable):
             self.output.latched_pwm = None
             self._fold_turns()
             self._hold_here(now_s)
-
-    @staticmethod
-    def _clamp_integ(integ: float, ki: float, cap: float) -> float:
-        if ki <= 0:
-            return 0.0
-        lim = cap / ki
-        return max(-lim, min(lim, integ))
 
     # ------------------------------------------------------------------ lifecycle
     def reboot(self, now_s: float, downtime_s: float) -> None:

@@ -22,8 +22,8 @@ Examples
 from __future__ import annotations
 
 import enum
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
 
 from cadel import units
 from cadel.errors import ConfigError
@@ -471,20 +471,22 @@ def session_eeprom(mode: str, mount_sign: int, pwm_limit: float) -> dict[str, in
 GAIN_DIVISORS: dict[str, int] = units.GAIN_DIVISORS
 
 
-def gain_from_table(name: str, value: int) -> float:
-    """Internal controller gain of a gain item, e.g. KPP = KPP(TBL)/128."""
+def gain_from_table(name: str, value: int, divisor: int | None = None) -> float:
+    """Internal controller gain of a gain item, e.g. KPP = KPP(TBL)/128 (the e-manual's
+    divisor, or ``divisor``: a servo's measured one, ``device.servo``)."""
     try:
-        return value / GAIN_DIVISORS[name]
+        return value / (GAIN_DIVISORS[name] if divisor is None else divisor)
     except KeyError as err:
         raise ConfigError(
             f"gain name must be one of {sorted(GAIN_DIVISORS)}, got {name!r}"
         ) from err
 
 
-def gain_to_table(name: str, gain: float) -> int:
-    """Table value of a gain item for an internal gain (nearest integer)."""
+def gain_to_table(name: str, gain: float, divisor: int | None = None) -> int:
+    """Table value of a gain item for an internal gain (nearest integer), with the
+    e-manual's divisor or ``divisor`` (a servo's measured one, ``device.servo``)."""
     try:
-        return int(round(gain * GAIN_DIVISORS[name]))
+        return int(round(gain * (GAIN_DIVISORS[name] if divisor is None else divisor)))
     except KeyError as err:
         raise ConfigError(
             f"gain name must be one of {sorted(GAIN_DIVISORS)}, got {name!r}"
@@ -543,6 +545,9 @@ class PositionGainConversion:
     table : dict of str to int
         ``position_p_gain``, ``position_i_gain``, ``position_d_gain`` table values,
         rounded and clipped to 0..16383.
+    divisors : dict of str to int
+        The divisor of each of them the conversion assumed (the e-manual's unless the
+        scenario's ``device.servo`` says otherwise).
     """
 
     kp_v_per_rad: float
@@ -551,6 +556,11 @@ class PositionGainConversion:
     supply_voltage_v: float
     period_s: float
     table: dict[str, int]
+    divisors: dict[str, int] = field(
+        default_factory=lambda: {
+            k: GAIN_DIVISORS[k] for k in ("position_p_gain", "position_i_gain", "position_d_gain")
+        }
+    )
 
     def lines(self) -> list[str]:
         """Human-readable conversion, one line per gain."""
@@ -569,7 +579,7 @@ class PositionGainConversion:
         ]
         return [
             f"{sym} = {val:.4g} {unit} -> {name} internal {internal:.4g} = table "
-            f"{self.table[name]} / {GAIN_DIVISORS[name]}"
+            f"{self.table[name]} / {self.divisors[name]}"
             for name, sym, val, unit, internal in rows
         ]
 
@@ -580,10 +590,13 @@ def position_gains_from_pid(
     kd_v_s_per_rad: float,
     supply_voltage_v: float,
     period_s: float = ASSUMED_PID_PERIOD_S,
+    divisors: Mapping[str, int] | None = None,
 ) -> PositionGainConversion:
     """Convert SI PID gains (motor shaft, volts) into Position PID table values.
 
-    See :class:`PositionGainConversion` for the equations.
+    See :class:`PositionGainConversion` for the equations.  ``divisors`` (by gain item
+    name) replaces the e-manual's divisors where given: a servo whose loop was measured
+    to divide its P gain by 256 needs twice the table value for the same gain.
 
     Examples
     --------
@@ -602,7 +615,11 @@ def position_gains_from_pid(
         "position_i_gain": ki_v_per_rad_s * period_s * c,
         "position_d_gain": kd_v_s_per_rad * c / period_s,
     }
-    table = {k: max(0, min(16383, gain_to_table(k, v))) for k, v in internal.items()}
+    div = {k: int((divisors or {}).get(k, GAIN_DIVISORS[k])) for k in internal}
+    for k, d in div.items():
+        if not d >= 1:
+            raise ConfigError(f"the divisor of {k} must be a whole number >= 1, got {d!r}")
+    table = {k: max(0, min(16383, gain_to_table(k, v, div[k]))) for k, v in internal.items()}
     return PositionGainConversion(
         float(kp_v_per_rad),
         float(ki_v_per_rad_s),
@@ -610,4 +627,5 @@ def position_gains_from_pid(
         float(supply_voltage_v),
         float(period_s),
         table,
+        div,
     )

@@ -81,7 +81,9 @@ def identified_comment(
         f"{lo:.{digits}g}..{hi:.{digits}g}) from {logs} (cadel identify, {date}); "
         f"was {p.initial:.6g}" + ("; ended on its bound" if p.at_bound else "")
     )
-    return "\n".join(textwrap.wrap(text, width=COMMENT_WIDTH, subsequent_indent="#   "))
+    return "\n".join(
+        textwrap.wrap(text, width=COMMENT_WIDTH, subsequent_indent="#   ", break_on_hyphens=False)
+    )
 
 
 def calibrated_scenario_text(
@@ -91,6 +93,7 @@ def calibrated_scenario_text(
     *,
     date: str | None = None,
     header: Sequence[str] = (),
+    measured: Mapping[str, str] | None = None,
 ) -> str:
     """The calibrated scenario as TOML text: ``base`` with the fit's estimates.
 
@@ -108,6 +111,10 @@ def calibrated_scenario_text(
         Date in the comments; default today's (UTC, ISO 8601).
     header : sequence of str
         More lines for the comment at the top of the file (without ``#``).
+    measured : mapping of str to str, optional
+        Keys (device or patient) the fit's scenario holds from a measurement other than
+        the fit, e.g. ``device.servo.position_p_gain_divisor`` from the servo loop's
+        identification, each with its comment (without ``#``).
 
     Returns
     -------
@@ -122,10 +129,11 @@ def calibrated_scenario_text(
         from ``base`` in a key it did not fit (it was made on another scenario).
     """
     when = date or _dt.datetime.now(_dt.UTC).date().isoformat()
-    for p in fit.parameters:
-        if p.key.split(".", 1)[0] not in IDENTIFIED_SECTIONS:
+    measured = dict(measured or {})
+    for key in [p.key for p in fit.parameters] + list(measured):
+        if key.split(".", 1)[0] not in IDENTIFIED_SECTIONS:
             raise ConfigError(
-                f"free parameter {p.key} is not a device or patient value: a calibrated "
+                f"free parameter {key} is not a device or patient value: a calibrated "
                 f"scenario changes only the {' and '.join(IDENTIFIED_SECTIONS)} tables"
             )
     if isinstance(base, str):
@@ -133,7 +141,7 @@ def calibrated_scenario_text(
     else:
         base_dict = base.as_dict()
     expected = fit.scenario.as_dict()
-    fitted = {p.key for p in fit.parameters}
+    fitted = {p.key for p in fit.parameters} | set(measured)
     extra = [k for k in _differing_keys(base_dict, expected) if k not in fitted]
     if extra:
         raise ConfigError(
@@ -141,13 +149,26 @@ def calibrated_scenario_text(
             "not fit: write the calibrated scenario from the scenario the fit was made on"
         )
     comments = {p.key: identified_comment(p, log_names, when) for p in fit.parameters}
+    for key, why in measured.items():
+        comments[key] = "\n".join(
+            textwrap.wrap(
+                f"# {why}", width=COMMENT_WIDTH, subsequent_indent="#   ", break_on_hyphens=False
+            )
+        )
     values = {p.key: _lookup(expected, p.key) for p in fit.parameters}
+    values.update({key: _lookup(expected, key) for key in measured})
     top = [
         f"# cadel scenario calibrated by `cadel identify` ({when}): only the values marked",
         "# 'identified' below differ from the scenario the logs were fitted against.",
     ]
     for ln in header:
-        top += textwrap.wrap(ln, width=COMMENT_WIDTH, initial_indent="# ", subsequent_indent="#   ")
+        top += textwrap.wrap(
+            ln,
+            width=COMMENT_WIDTH,
+            initial_indent="# ",
+            subsequent_indent="#   ",
+            break_on_hyphens=False,
+        )
         top += [] if ln else ["#"]
     text = None
     if isinstance(base, str):

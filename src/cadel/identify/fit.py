@@ -3,7 +3,9 @@
 Any numeric scenario key can be free (:class:`FreeParameter`, with bounds): every
 candidate is the scenario with those keys overridden (validated by the schema like any
 file), turned into a :class:`~cadel.model.plant.DeviceModel` and replayed through the one
-plant over the logs' segments (:func:`cadel.identify.replay.replay`).  The residual is
+plant over the logs' segments (:func:`cadel.identify.replay.replay`: the applied voltage of
+pwm-mode logs, the goals through the servo's own position loop, with the candidate's
+``device.servo`` divisors, of position-stream logs).  The residual is
 the predicted minus the measured motor angle over every period of every segment [rad];
 :func:`output_error_fit` minimises its sum of squares with
 ``scipy.optimize.least_squares`` (trust-region reflective, bounds respected, positive
@@ -311,7 +313,7 @@ def output_error_fit(
     Raises
     ------
     ConfigError
-        No free parameter or one given twice; a log not of pwm mode (see the message);
+        No free parameter or one given twice; a log of profile mode (see the message);
         logs without a replayable segment; a free
         parameter the logs cannot identify (it does not change the replay, or its
         relative standard error exceeds MAX_RELATIVE_STDERR), named.
@@ -324,15 +326,13 @@ def output_error_fit(
     dup = sorted({k for k in keys if keys.count(k) > 1})
     if dup:
         raise ConfigError(f"free parameter {dup[0]!r} is given twice")
-    not_pwm = [lg.name for lg in logs if lg.mode != "pwm"]
-    if not_pwm:
+    profiled = [lg for lg in logs if lg.mode not in ("pwm", "position-stream")]
+    if profiled:
         raise ConfigError(
-            f"session log {not_pwm[0]!r} ran in {next(lg.mode for lg in logs if lg.mode != 'pwm')} "
-            "mode: the output-error fit replays the applied voltage, and a position mode's "
-            "Present PWM, read once a period, misses the servo's own 1 ms loop in between "
-            "(the fit would absorb that into the inertia); fit pwm-mode logs (cadel run "
-            "--experiment pwm-steps or pwm-chirp) and hold position-stream logs out to "
-            "compare, their servo P-gain divisor is measured either way"
+            f"session log {profiled[0].name!r} ran in {profiled[0].mode} mode: the servo's "
+            "profile generator between the goals is not modelled, so the output-error fit "
+            "cannot replay it; fit pwm-mode logs (cadel run --experiment pwm-steps or "
+            "pwm-chirp) and position-stream logs (the bam-* experiments)"
         )
     sc = logs[0].scenario if base is None else base
     segs = make_segments(logs, segment_s, phases=phases)

@@ -23,6 +23,20 @@ by the packets' wire time and the servo applies a Goal PWM at its next 1 ms cont
 tick, so the period's first ``command_delay_steps`` plant steps (default 1: one tick)
 still hold the previous duty.  The prediction of a coupled device is its one motor angle, compared with the
 mean of the motors' measured angles (the cables tie them).
+
+A position-stream log is replayed through the servo's own loop instead: between two
+reads the servo runs its position PID every 1 ms tick around its encoder, so Present PWM,
+read once a period, is only the last tick's output and not what was applied before it
+(an open-loop replay of it would put the servo's loop into the fitted inertia).  Its
+segments replay the *goal positions* the host wrote through the firmware's law
+(:func:`cadel.model.servo.position_loop`, the function the emulated servos run) around
+the candidate plant, tick by tick: the error between the goal in effect (the previous
+period's for the first ``command_delay_steps`` ticks) and the predicted Present
+Position, rounded to whole encoder ticks as the servo reads it, drives the loop with the
+gains the log's header (or its ``servo_p_gain_table`` column) says were written, divided
+by the model's ``position_gain_divisors`` (``device.servo``: the e-manual's unless
+measured), limited by ``session.pwm_limit``, times the measured supply.  Logs of the two
+modes replay together in one batch.
 """
 
 from __future__ import annotations
@@ -36,14 +50,20 @@ from numpy.typing import NDArray
 from cadel.errors import ConfigError
 from cadel.identify.logdata import IdentLog
 from cadel.model.plant import DeviceModel, NonlinearPlant
+from cadel.model.servo import clamp_integral, position_loop
+from cadel.units import PWM_FULL_SCALE, RAD_PER_TICK
 
 __all__ = [
     "Segments",
+    "ServoLoopInputs",
+    "Replay",
+    "replay_outputs",
     "make_segments",
     "replay",
     "PLANT_STEP_S",
     "DEFAULT_SEGMENT_S",
     "COMMAND_DELAY_STEPS",
+    "GOAL_DELAY_STEPS",
     "initial_state",
 ]
 
@@ -54,11 +74,56 @@ PLANT_STEP_S = 1e-3
 #: Plant steps of a period that still hold the previous period's duty (see the module
 #: docstring): one firmware tick.
 COMMAND_DELAY_STEPS = 1
+#: Servo ticks of a period whose position loop still uses the previous Goal Position:
+#: none.  A goal written between two ticks is in effect from the next tick, which is the
+#: period's first (measured against cadel's emulator on bam-sin-t2 and bam-up-down logs:
+#: 0.026 deg RMS of motor angle with the true device, against 0.070 deg with 1 tick and
+#: 0.132 deg with 2).  A real servo's write-to-tick timing is not published.
+GOAL_DELAY_STEPS = 0
 #: Default length of a replayed segment [s].
 DEFAULT_SEGMENT_S = 2.0
 #: A row belongs to a segment only when its time step is within this fraction of the
 #: control period (a late period or a lost read ends the segment).
 PERIOD_TOLERANCE = 0.25
+
+
+@dataclass(frozen=True)
+class ServoLoopInputs:
+    """What the servo's position loop needs to replay segments of position-stream logs.
+
+    Attributes
+    ----------
+    active : ndarray of bool, shape (S,)
+        The segments replayed through the loop (the others replay their voltage).
+    goal_rad : ndarray, shape (L + 1, S, n_motors)
+        Goal Position in effect before the first period (index 0) and written in each
+        period (index k + 1 for period k), host frame [rad]; 0 where not active.
+    gains_table : ndarray, shape (S, 3)
+        Position P, I and D gains as written (table values).
+    cap_counts : ndarray, shape (S,)
+        PWM limit of the loop [PWM counts].
+    supply_v : ndarray, shape (L, S, n_motors)
+        Present Input Voltage over each period [V].
+    pwm0_counts : ndarray, shape (S, n_motors)
+        Present PWM at the first row [PWM counts] (the integrator's start).
+    """
+
+    active: NDArray[np.bool_]
+    goal_rad: FloatArray
+    gains_table: FloatArray
+    cap_counts: FloatArray
+    supply_v: FloatArray
+    pwm0_counts: FloatArray
+
+    def subset(self, keep: NDArray[np.bool_]) -> ServoLoopInputs:
+        return ServoLoopInputs(
+            self.active[keep],
+            self.goal_rad[:, keep],
+            self.gains_table[keep],
+            self.cap_counts[keep],
+            self.supply_v[:, keep],
+            self.pwm0_counts[keep],
+        )
 
 
 @dataclass(frozen=True)
@@ -81,6 +146,8 @@ class Segments:
         Measured motor angle and speed at the end of each period.
     dt_s : float
         Control period [s].
+    loop : ServoLoopInputs or None
+        The servo loop's inputs when some segments come from position-stream logs.
     """
 
     log_index: NDArray[np.int64]
@@ -92,6 +159,7 @@ class Segments:
     theta_rad: FloatArray
     omega_rad_s: FloatArray
     dt_s: float
+    loop: ServoLoopInputs | None = None
 
     @property
     def n_segments(self) -> int:
@@ -114,6 +182,7 @@ class Segments:
             self.theta_rad[:, keep],
             self.omega_rad_s[:, keep],
             self.dt_s,
+            None if self.loop is None else self.loop.subset(keep),
         )
 
 
@@ -155,8 +224,29 @@ def make_segments(
         raise ConfigError(
             f"segment_s must be at least 5 control periods ({5 * dt:g} s), got {segment_s!r}"
         )
-    parts: dict[str, list] = {k: [] for k in ("li", "k0", "th0", "w0", "up", "u", "th", "w")}
+    parts: dict[str, list] = {
+        k: []
+        for k in (
+            "li",
+            "k0",
+            "th0",
+            "w0",
+            "up",
+            "u",
+            "th",
+            "w",
+            "act",
+            "goal",
+            "g",
+            "cap",
+            "v",
+            "p0",
+        )
+    }
     for li, lg in enumerate(logs):
+        looped = lg.mode == "position-stream"
+        gains = _row_gains(lg) if looped else None
+        cap = float(round(float(lg.scenario.session.pwm_limit) * PWM_FULL_SCALE))
         ok = lg.usable.copy()
         if phases is not None:
             ok &= np.isin(lg.phase.astype(str), list(phases))
@@ -179,6 +269,17 @@ def make_segments(
                 parts["u"].append(u[r + 1 : r + 1 + length])
                 parts["th"].append(theta[r + 1 : r + 1 + length])
                 parts["w"].append(omega[r + 1 : r + 1 + length])
+                parts["act"].append(looped)
+                parts["cap"].append(cap)
+                parts["v"].append(lg.voltage_v[r + 1 : r + 1 + length])
+                if gains is not None:
+                    parts["goal"].append(lg.command[r - 1 : r + length])
+                    parts["g"].append(gains[r])
+                    parts["p0"].append(lg.pwm_duty[r] * PWM_FULL_SCALE)
+                else:
+                    parts["goal"].append(np.zeros((length + 1, lg.n_motors)))
+                    parts["g"].append(np.zeros(3))
+                    parts["p0"].append(np.zeros(lg.n_motors))
                 r += length
             else:
                 bad = np.flatnonzero(~run)
@@ -188,6 +289,17 @@ def make_segments(
             f"no stretch of {segment_s:g} s of usable, regularly timed rows in the logs "
             f"({', '.join(lg.name for lg in logs)}): a shorter segment_s, or logs with fewer "
             "failed reads"
+        )
+    active = np.asarray(parts["act"], dtype=bool)
+    loop = None
+    if active.any():
+        loop = ServoLoopInputs(
+            active=active,
+            goal_rad=np.stack(parts["goal"], axis=1),
+            gains_table=np.asarray(parts["g"], dtype=float),
+            cap_counts=np.asarray(parts["cap"], dtype=float),
+            supply_v=np.stack(parts["v"], axis=1),
+            pwm0_counts=np.asarray(parts["p0"], dtype=float),
         )
     return Segments(
         log_index=np.asarray(parts["li"], dtype=np.int64),
@@ -199,7 +311,36 @@ def make_segments(
         theta_rad=np.stack(parts["th"], axis=1),
         omega_rad_s=np.stack(parts["w"], axis=1),
         dt_s=dt,
+        loop=loop,
     )
+
+
+def _row_gains(lg: IdentLog) -> FloatArray:
+    """Position P, I, D table values in effect at each row of a position-stream log,
+    shape (N, 3): the header's ``gains_table``, its P replaced by the row's
+    ``servo_p_gain_table`` column where the log has one.
+
+    Raises
+    ------
+    ConfigError
+        A position-stream log whose header holds no position P gain.
+    """
+    table = lg.header.get("gains_table") or {}
+    if not isinstance(table, dict) or "position_p_gain" not in table:
+        raise ConfigError(
+            f"session log {lg.name!r} ran in position-stream mode but its header holds no "
+            "servo gains (gains_table.position_p_gain): its servo loop cannot be replayed"
+        )
+    row = [
+        float(table.get(k, 0) or 0)
+        for k in ("position_p_gain", "position_i_gain", "position_d_gain")
+    ]
+    out = np.tile(np.asarray(row, dtype=float), (lg.n_rows, 1))
+    col = lg.extra.get("servo_p_gain_table")
+    if col is not None:
+        col = np.asarray(col, dtype=float)
+        out[:, 0] = np.where(np.isfinite(col), col, out[:, 0])
+    return out
 
 
 def initial_state(plant: NonlinearPlant, segs: Segments) -> FloatArray:
@@ -226,6 +367,28 @@ def initial_state(plant: NonlinearPlant, segs: Segments) -> FloatArray:
     return np.ascontiguousarray(x)
 
 
+@dataclass(frozen=True)
+class Replay:
+    """What :func:`replay_outputs` predicts, per period.
+
+    Attributes
+    ----------
+    theta_rad, omega_rad_s : ndarray, shape (L, S)
+        Motor angle and speed at the end of each period (NaN from where a segment left
+        the cable geometry's range).
+    pwm_duty : ndarray, shape (L, S, n_motors)
+        The servo loop's last tick of each period, as Present PWM reads it, a signed
+        duty; NaN for segments that replay their voltage.
+    n_loop_segments : int
+        Segments replayed through the servo's loop.
+    """
+
+    theta_rad: FloatArray
+    omega_rad_s: FloatArray
+    pwm_duty: FloatArray
+    n_loop_segments: int
+
+
 def replay(
     model: DeviceModel,
     segs: Segments,
@@ -233,18 +396,7 @@ def replay(
     plant_step_s: float = PLANT_STEP_S,
     command_delay_steps: int = COMMAND_DELAY_STEPS,
 ) -> tuple[FloatArray, FloatArray]:
-    """Replay every segment's applied voltage through ``model``'s nonlinear plant.
-
-    Parameters
-    ----------
-    model : DeviceModel
-        The candidate device (coupled, as many motors as the logs).
-    segs : Segments
-    plant_step_s : float
-        Plant step [s]; the control period must be a whole number of them.
-    command_delay_steps : int
-        Plant steps at the start of each period that still hold the previous duty
-        (0 .. steps per period).
+    """Replay every segment through ``model``'s nonlinear plant (:func:`replay_outputs`).
 
     Returns
     -------
@@ -253,18 +405,66 @@ def replay(
         prediction leaves the cable geometry's range (a model far off) reads NaN from
         there on.
     """
+    r = replay_outputs(
+        model, segs, plant_step_s=plant_step_s, command_delay_steps=command_delay_steps
+    )
+    return r.theta_rad, r.omega_rad_s
+
+
+def replay_outputs(
+    model: DeviceModel,
+    segs: Segments,
+    *,
+    plant_step_s: float = PLANT_STEP_S,
+    command_delay_steps: int = COMMAND_DELAY_STEPS,
+    goal_delay_steps: int = GOAL_DELAY_STEPS,
+    quantize: bool = False,
+) -> Replay:
+    """Replay every segment: its applied voltage, or (position-stream logs) its goals
+    through the servo's loop (the module docstring), through ``model``'s plant.
+
+    Parameters
+    ----------
+    model : DeviceModel
+        The candidate device (coupled, as many motors as the logs); its
+        ``position_gain_divisors`` turn the logged table gains into the loop's.
+    segs : Segments
+    plant_step_s : float
+        Plant step [s], the servo's tick; the control period must be a whole number of
+        them.
+    command_delay_steps : int
+        Plant steps at the start of each period that still hold the previous duty
+        (0 .. steps per period).
+    goal_delay_steps : int
+        Servo ticks at the start of each period whose loop still uses the previous goal
+        (0 .. steps per period).
+    quantize : bool
+        Round the goal and the predicted Present Position to whole encoder ticks before
+        the servo's loop reads them, as a servo does.  Off by default: against cadel's
+        emulator (whose servos do round) it changes the RMS error of the replayed motor
+        angle by 0.0002 deg (0.0260 against 0.0262), and it makes the replay piecewise constant in the parameters, so the
+        finite-difference Jacobian of a fit reads noise.
+
+    Returns
+    -------
+    Replay
+    """
     sub = int(round(segs.dt_s / plant_step_s))
     if sub < 1 or abs(sub * plant_step_s - segs.dt_s) > 1e-9 * segs.dt_s:
         raise ConfigError(
             f"the control period {segs.dt_s:g} s must be a whole number of plant steps "
             f"{plant_step_s:g} s"
         )
-    if not 0 <= int(command_delay_steps) <= sub:
-        raise ConfigError(
-            f"command_delay_steps must be within 0..{sub} (plant steps per period), "
-            f"got {command_delay_steps!r}"
-        )
+    for label, value in (
+        ("command_delay_steps", command_delay_steps),
+        ("goal_delay_steps", goal_delay_steps),
+    ):
+        if not 0 <= int(value) <= sub:
+            raise ConfigError(
+                f"{label} must be within 0..{sub} (plant steps per period), got {value!r}"
+            )
     delay = int(command_delay_steps)
+    gdelay = int(goal_delay_steps)
     n_mot = segs.u_v.shape[2]
     if model.n_motors != n_mot:
         raise ConfigError(
@@ -278,18 +478,64 @@ def replay(
     L = segs.length
     th = np.empty((L, S))
     w = np.empty((L, S))
+    pwm_out = np.full((L, S, n_mot), np.nan)
     it, iw = names.index("theta"), names.index("omega")
     a_lo, a_hi = model.geometry.monotone_range_rad  # open interval: just inside it
     bounds = model.geometry.motor_angle(np.array([a_lo + 1e-6, a_hi - 1e-6]))
     lo, hi = float(np.min(bounds)), float(np.max(bounds))
     alive = np.ones(S, dtype=bool)
+    loop = segs.loop
+    idx = np.flatnonzero(loop.active) if loop is not None else np.zeros(0, dtype=np.int64)
+    if idx.size:
+        assert loop is not None
+        dp, di, dd = model.position_gain_divisors
+        g = loop.gains_table[idx]
+        kpp = (g[:, 0] / dp)[:, None]
+        kpi = (g[:, 1] / di)[:, None]
+        kpd = (g[:, 2] / dd)[:, None]
+        cap = loop.cap_counts[idx][:, None]
+        goal = loop.goal_rad[:, idx] / RAD_PER_TICK  # (L + 1, s, m) ticks
+        if quantize:
+            goal = np.round(goal)  # Goal Position is a whole number of ticks
+        supply = loop.supply_v[:, idx]
+        th0 = segs.theta0_rad[idx][:, None] / RAD_PER_TICK
+        pos0 = np.round(th0) if quantize else th0
+        e = goal[0] - pos0
+        # the tick before the first row: the error of a shaft moving at the measured speed
+        e_prev = e + segs.omega0_rad_s[idx][:, None] * plant_step_s / RAD_PER_TICK
+        # the integrator where the first row's Present PWM says it was (P only: 0)
+        integ = np.zeros_like(e)
+        if (kpi > 0).any():
+            start = (loop.pwm0_counts[idx] - kpp * e - kpd * (e - e_prev)) / np.where(
+                kpi > 0, kpi, 1.0
+            )
+            integ = clamp_integral(start, kpi, cap)  # 0 where there is no I term
+        e_prev = e
     with np.errstate(all="ignore"):
         u_old = np.ascontiguousarray(segs.u_prev_v)
         for k in range(L):
             u = segs.u_v[k]
-            for j in range(sub):
-                x = step(x, u_old if j < delay else u)
-            u_old = u
+            if idx.size:
+                ucur = u.copy()
+                volts = supply[k]
+                for j in range(sub):
+                    target = goal[k] if j < gdelay else goal[k + 1]
+                    pos = x[idx, it][:, None] / RAD_PER_TICK
+                    if quantize:
+                        pos = np.round(pos)
+                    e = target - pos
+                    pwm, integ = position_loop(e, e_prev, integ, kpp, kpi, kpd, cap)
+                    e_prev = e
+                    uj = (u_old if j < delay else u).copy()
+                    uj[idx] = pwm / PWM_FULL_SCALE * volts
+                    x = step(x, np.ascontiguousarray(uj))
+                    ucur[idx] = uj[idx]
+                pwm_out[k, idx] = pwm / PWM_FULL_SCALE
+                u_old = ucur
+            else:
+                for j in range(sub):
+                    x = step(x, u_old if j < delay else u)
+                u_old = u
             # a prediction outside the geometry (cable wound off its range) is lost
             alive &= np.isfinite(x[:, it]) & (x[:, it] >= lo) & (x[:, it] <= hi)
             if not alive.all():
@@ -297,4 +543,4 @@ def replay(
                 x[~alive, iw] = 0.0
             th[k] = np.where(alive, x[:, it], np.nan)
             w[k] = np.where(alive, x[:, iw], np.nan)
-    return th, w
+    return Replay(th, w, pwm_out, int(idx.size))

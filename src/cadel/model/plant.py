@@ -63,7 +63,7 @@ from cadel.model.motor import (
     friction_law,
     present_load_fraction,
 )
-from cadel.units import deg_to_rad, rpm_to_rad_s
+from cadel.units import GAIN_DIVISORS, deg_to_rad, rpm_to_rad_s
 
 if TYPE_CHECKING:
     from cadel.config import Scenario
@@ -147,6 +147,10 @@ class DeviceModel:
     load_stribeck_coefficient : float
         ``K_ls`` >= 0: the Stribeck part of the load term (``stribeck-load-dependent``
         only; 0 otherwise).
+    position_gain_divisors : tuple of int
+        ``(P, I, D)``: what the servos' firmware divides its Position PID table values by
+        (``device.servo``; the e-manual's 128, 65536, 16 by default), read by the servo
+        loop of :mod:`cadel.model.servo` wherever a position-mode servo is predicted.
 
     The local gravity is the load's (:attr:`ForearmLoad.gravity_m_s2`, also
     :attr:`gravity_m_s2` here).
@@ -171,6 +175,11 @@ class DeviceModel:
     stribeck_exponent: float = _friction.STRIBECK_EXPONENT
     load_friction_coefficient: float = 0.0
     load_stribeck_coefficient: float = 0.0
+    position_gain_divisors: tuple[int, int, int] = (
+        GAIN_DIVISORS["position_p_gain"],
+        GAIN_DIVISORS["position_i_gain"],
+        GAIN_DIVISORS["position_d_gain"],
+    )
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.coulomb_friction_nm) and self.coulomb_friction_nm >= 0):
@@ -247,6 +256,11 @@ class DeviceModel:
             range_of_motion_rad=(float(deg_to_rad(lo)), float(deg_to_rad(hi))),
             max_speed_rad_s=float(deg_to_rad(pat.max_speed_deg_s)),
             max_accel_rad_s2=float(deg_to_rad(pat.max_acceleration_deg_s2)),
+            position_gain_divisors=(
+                dev.servo.position_p_gain_divisor,
+                dev.servo.position_i_gain_divisor,
+                dev.servo.position_d_gain_divisor,
+            ),
             **_friction_fields(scenario),
         )
 

@@ -11,19 +11,14 @@ and the predicted motor angle and speed are compared with the measured ones:
   (``max - min``), dimensionless.
 
 Present PWM is the replay's *input* in ``pwm`` mode (the host wrote it), so it cannot
-be predicted there.  In ``position-stream`` mode the servo's own position loop computed
-it, and :func:`servo_loop_pwm` predicts it: the logged goal positions drive the
-firmware's law (e-manual, the position controller: ``PWM = KPP e + KPI sum(e) + KPD
-(e - e_prev)`` per 1 ms tick, the gains the session wrote with the e-manual's
-divisors, the output limited to PWM Limit) closed around each model, from the measured
-state (the integrator from the first row's Present PWM).  ``profile`` mode's PWM is not
-predicted (the servo's profile generator is not modelled here).
+be predicted there.  A ``position-stream`` log is replayed through the servo's own
+position loop (:func:`cadel.identify.replay.replay_outputs`: the logged goal positions
+drive the firmware's law of :mod:`cadel.model.servo`, the one the emulated servos run,
+closed around each model with its ``device.servo`` divisors), which predicts its
+Present PWM too.  ``profile`` mode's PWM is not predicted (the servo's profile generator
+is not modelled here).
 
 :func:`fidelity_html` writes the self-contained report (figures embedded as PNG).
-
-Long module: the comparisons, the servo-loop prediction and the page that shows them
-are one feature; :func:`servo_loop_pwm` (physics, not reporting) belongs beside
-:func:`cadel.identify.replay.replay` and moves there when that module is next changed.
 """
 
 from __future__ import annotations
@@ -45,17 +40,9 @@ from cadel.config.scenario import unit_of
 from cadel.identify.calibrated import significant_digits
 from cadel.identify.fit import OutputErrorFit
 from cadel.identify.logdata import IdentLog
-from cadel.identify.replay import (
-    COMMAND_DELAY_STEPS,
-    PLANT_STEP_S,
-    Segments,
-    initial_state,
-    make_segments,
-)
-from cadel.identify.replay import replay as replay_segments
-from cadel.model.plant import DeviceModel, NonlinearPlant
+from cadel.identify.replay import Segments, make_segments, replay_outputs
+from cadel.model.plant import DeviceModel
 from cadel.report.html import _CSS, fmt
-from cadel.units import GAIN_DIVISORS, PWM_FULL_SCALE, RAD_PER_TICK
 
 __all__ = [
     "SIGNALS",
@@ -65,7 +52,6 @@ __all__ = [
     "compare_log",
     "pooled_errors",
     "residual_autocorrelation",
-    "servo_loop_pwm",
     "fidelity_html",
     "MAX_LAG",
 ]
@@ -181,7 +167,6 @@ def compare_log(
     role: str,
     segment_s: float,
     phases: Sequence[str] | None = None,
-    gains_table: Mapping[str, int] | None = None,
 ) -> LogComparison:
     """Replay one log's segments through each model and compare with the measurement.
 
@@ -196,15 +181,13 @@ def compare_log(
         Segment length [s] (the fit's).
     phases : sequence of str, optional
         Only rows of these phases (the fit's).
-    gains_table : mapping, optional
-        The servos' gains as written (the log header's ``gains_table``): in
-        position-stream mode they predict Present PWM (:func:`servo_loop_pwm`).
 
     Raises
     ------
     ConfigError
         A held-out log without one segment of ``segment_s`` (a fit log gives an empty
-        comparison instead: the fit used the others).
+        comparison instead: the fit used the others); a position-stream log whose header
+        holds no servo gains.
     """
     from cadel.errors import ConfigError
 
@@ -222,16 +205,12 @@ def compare_log(
     note = PWM_NOTES.get(log.mode, "")
     rows = segs.start_row[None, :] + 1 + np.arange(segs.length)[:, None]
     if log.mode == "position-stream":
-        if not gains_table or "position_p_gain" not in gains_table:
-            note = "PWM is not predicted: the log's header holds no servo gains (gains_table)"
-        else:
-            measured["pwm"] = log.pwm_duty[rows].mean(axis=2)
+        measured["pwm"] = log.pwm_duty[rows].mean(axis=2)
     for label, model in models.items():
-        th, w = replay_segments(model, segs)
-        predicted[label] = {"motor_angle": th, "motor_speed": w}
+        r = replay_outputs(model, segs)
+        predicted[label] = {"motor_angle": r.theta_rad, "motor_speed": r.omega_rad_s}
         if "pwm" in measured:
-            assert gains_table is not None
-            predicted[label]["pwm"] = servo_loop_pwm(model, log, segs, gains_table)
+            predicted[label]["pwm"] = r.pwm_duty.mean(axis=2)
     errors = {
         label: {sig: SignalError.of(pred[sig], measured[sig]) for sig in measured}
         for label, pred in predicted.items()
@@ -290,72 +269,6 @@ def residual_autocorrelation(
             continue
         den = float(np.std(a) * np.std(b) * a.size)
         out[k] = float(np.dot(a - a.mean(), b - b.mean()) / den) if den > 0 else math.nan
-    return out
-
-
-def servo_loop_pwm(
-    model: DeviceModel,
-    log: IdentLog,
-    segs: Segments,
-    gains_table: Mapping[str, int],
-    *,
-    plant_step_s: float = PLANT_STEP_S,
-    command_delay_steps: int = COMMAND_DELAY_STEPS,
-) -> FloatArray:
-    """Present PWM predicted by the servo's position loop around ``model`` [duty].
-
-    Each segment starts from its first row's measured state; at every firmware tick
-    (one plant step) the goal in effect (the previous period's for the first
-    ``command_delay_steps`` ticks, as :func:`~cadel.identify.replay.replay` holds the
-    previous duty) minus the predicted motor angle, in ticks, drives
-    ``PWM = KPP e + KPI sum(e) + KPD (e - e_prev)`` [PWM counts], limited to
-    ``session.pwm_limit`` of full scale (and the integral so that ``KPI sum(e)`` stays
-    within it), applied as ``PWM / 885 * supply`` to each motor.  The integral starts
-    from the first row's Present PWM less its P and D parts.
-
-    Returns
-    -------
-    ndarray, shape (L, S)
-        The last tick's PWM of each period (what Present PWM reads), as a duty, mean of
-        the motors.
-    """
-    kpp = float(gains_table.get("position_p_gain", 0)) / GAIN_DIVISORS["position_p_gain"]
-    kpi = float(gains_table.get("position_i_gain", 0)) / GAIN_DIVISORS["position_i_gain"]
-    kpd = float(gains_table.get("position_d_gain", 0)) / GAIN_DIVISORS["position_d_gain"]
-    cap = float(log.scenario.session.pwm_limit) * PWM_FULL_SCALE
-    sub = int(round(segs.dt_s / plant_step_s))
-    plant = NonlinearPlant(model)
-    names = plant.state_names
-    it = names.index("theta")
-    S, L = segs.n_segments, segs.length
-    x = initial_state(plant, segs)
-    r0 = segs.start_row
-    cmd = log.command
-    e = (cmd[r0 - 1] - segs.theta0_rad[:, None]) / RAD_PER_TICK
-    e_prev = e + segs.omega0_rad_s[:, None] * plant_step_s / RAD_PER_TICK
-    integ = np.zeros_like(e)
-    if kpi > 0:
-        integ = (log.pwm_duty[r0] * PWM_FULL_SCALE - kpp * e - kpd * (e - e_prev)) / kpi
-        integ = np.clip(integ, -cap / kpi, cap / kpi)
-    e_prev = e
-    step = plant.stepper(segs.dt_s / sub)
-    out = np.empty((L, S))
-    pwm = np.zeros_like(e)
-    with np.errstate(all="ignore"):
-        for k in range(L):
-            row = r0 + k
-            volts = log.voltage_v[row + 1]
-            for j in range(sub):
-                goal = cmd[row - 1] if j < command_delay_steps else cmd[row]
-                e = (goal - x[:, it][:, None]) / RAD_PER_TICK
-                if kpi > 0:
-                    integ = np.clip(integ + e, -cap / kpi, cap / kpi)
-                pwm = np.clip(kpp * e + kpi * integ + kpd * (e - e_prev), -cap, cap)
-                e_prev = e
-                x = step(
-                    np.ascontiguousarray(x), np.ascontiguousarray(pwm / PWM_FULL_SCALE * volts)
-                )
-            out[k] = pwm.mean(axis=1) / PWM_FULL_SCALE
     return out
 
 

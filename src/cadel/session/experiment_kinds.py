@@ -737,7 +737,8 @@ class _Bam:
         ).alpha
         goal_theta = np.asarray(geo.motor_angle(goal_alpha), dtype=float)
         c = RAD_PER_TICK * PWM_FULL_SCALE / ctx.model.supply_voltage_v
-        kp_si = np.array([xl430.gain_from_table("position_p_gain", k) / c for k in kps])
+        div = ctx.model.position_gain_divisors[0]  # device.servo: what cadel assumes
+        kp_si = np.array([xl430.gain_from_table("position_p_gain", k, div) / c for k in kps])
         dt = ctx.dt_s
 
         def servo(tt: float, th: FloatArray, om: FloatArray) -> FloatArray:

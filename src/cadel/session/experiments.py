@@ -307,10 +307,16 @@ def plan_experiment(scenario: Scenario, name: str, settings: Sequence[str] = ())
         plan = base
         if spec.gains_table is not None:
             c = RAD_PER_TICK * PWM_FULL_SCALE / model.supply_voltage_v
+            div = model.position_gain_divisors[0]
             kp_si = (
-                xl430.gain_from_table("position_p_gain", spec.gains_table["position_p_gain"]) / c
+                xl430.gain_from_table(
+                    "position_p_gain", spec.gains_table["position_p_gain"], div
+                )
+                / c
             )
-            conv = xl430.position_gains_from_pid(kp_si, 0.0, 0.0, model.supply_voltage_v)
+            conv = xl430.position_gains_from_pid(
+                kp_si, 0.0, 0.0, model.supply_voltage_v, divisors={"position_p_gain": div}
+            )
             conv = dataclasses.replace(conv, table=dict(spec.gains_table))
             plan = dataclasses.replace(
                 plan,

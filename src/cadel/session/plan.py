@@ -150,7 +150,19 @@ def prepare_session(scenario: Scenario, *, motion: Trajectory | None = None) -> 
                 f"session.mode 'position-stream' needs a PID design for the servos' PID; "
                 f"controller {name!r} is method {designed.method if designed else None!r}"
             )
-        gains = position_gains_from_pid(pid.kp, pid.ki, pid.kd, model.supply_voltage_v)
+        gains = position_gains_from_pid(
+            pid.kp,
+            pid.ki,
+            pid.kd,
+            model.supply_voltage_v,
+            divisors=dict(
+                zip(
+                    ("position_p_gain", "position_i_gain", "position_d_gain"),
+                    model.position_gain_divisors,
+                    strict=True,
+                )
+            ),
+        )
     lo, hi = model.range_of_motion_rad
     margin = math.radians(ses.safety.range_margin_deg + 5.0)
     th = model.geometry.motor_angle(np.array([lo - margin, hi + margin]))
