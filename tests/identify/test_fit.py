@@ -200,3 +200,19 @@ def test_the_e_manuals_divisor_cannot_explain_a_servo_that_divides_by_256(bam_lo
         rms[div] = float(np.sqrt(np.mean((th - segs.theta_rad) ** 2)))
     # about the encoder's step with the true divisor, 50x worse with the e-manual's
     assert rms[256] < 1.5e-3 and rms[128] > 50 * rms[256], rms
+
+
+def test_a_driver_lag_far_below_the_period_is_refused_not_fitted(truth_log):
+    """The driver's 0.5 ms lag, sampled at 100 Hz, delays the response as inertia does:
+    freed with the inertia, the fit names the pair and says why instead of returning
+    two confident, compensating numbers."""
+    logs = load_logs([truth_log])
+    sc = logs[0].scenario
+    free = [parse_free(k, sc) for k in FREE] + [
+        parse_free("device.driver.time_constant_s=0.0001..0.005", sc)
+    ]
+    with pytest.raises(ConfigError) as err:
+        output_error_fit(logs, free, segment_s=1.0)
+    msg = str(err.value)
+    assert "device.driver.time_constant_s" in msg and "rotor_inertia_kg_m2" in msg
+    assert "a lag much shorter than the control period" in msg and "\n" not in msg

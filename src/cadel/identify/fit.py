@@ -406,10 +406,17 @@ def output_error_fit(
             if p > 1 and other != weak
             else "it barely changes the replay"
         )
+        keys = (free[weak].key, free[other].key)
+        why = (
+            "a lag much shorter than the control period delays the logged response as an "
+            "inertia does: keep the driver's assumed lag, or log faster"
+            if any(k.endswith("time_constant_s") for k in keys)
+            else "a torque the logs cannot scale: the datasheet's torque constant or the "
+            "forearm's weighed mass"
+        )
         raise ConfigError(
             f"free parameter {free[weak].key} cannot be identified from these logs: {pair}, "
-            f"condition number {cond:.3g}; fix one of them (a torque the logs cannot scale: "
-            "the datasheet's torque constant or the forearm's weighed mass)"
+            f"condition number {cond:.3g}; fix one of them ({why})"
         )
     poor = [e for e in estimates if not e.relative_stderr <= MAX_RELATIVE_STDERR]
     if poor:
