@@ -12,12 +12,17 @@ the benchmark prints
 * ``fit`` -- the whole fit: its wall time, how many replays it ran, the ratio to the
   baseline, and each value's error against the true one.
 
+With ``--mode position-stream`` the session streams the planned motor angle into the
+servos' own PID (the scenario's PID design converted into their table), and every
+replay runs the servo's position loop around the plant tick by tick
+(:func:`cadel.identify.replay.replay_outputs`), which costs more than a pwm replay.
+
 The issue's target: a fit on a 3-minute session within 30 s on a 2-core machine.  The
 first replay compiles the plant kernels (unmeasured).
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_identify.py [--repeat 3]
+    .venv/bin/python benchmarks/bench_identify.py [--repeat 3] [--mode position-stream]
 """
 
 from __future__ import annotations
@@ -44,8 +49,10 @@ TRUTH = {
 FREE = [k if k != "device.friction.coulomb_nm" else f"{k}=0..0.05" for k in TRUTH]
 
 
-def make_log(d: Path) -> Path:
-    sc = load_scenario(overrides=['device.motor.estimate="direct"', "session.cycles=4"])
+def make_log(d: Path, mode: str = "pwm") -> Path:
+    sc = load_scenario(
+        overrides=['device.motor.estimate="direct"', "session.cycles=4", f"session.mode={mode}"]
+    )
     dev = emulated_device(sc, overrides=[f"{k}={v!r}" for k, v in TRUTH.items()])
     res = run_session(
         prepare_session(sc),
@@ -62,14 +69,17 @@ def make_log(d: Path) -> Path:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="repetitions of each measurement")
+    ap.add_argument(
+        "--mode", choices=("pwm", "position-stream"), default="pwm", help="session.mode"
+    )
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        log = make_log(Path(tmp))
+        log = make_log(Path(tmp), args.mode)
         logs = load_logs([log])
         print(
-            f"log: {logs[0].n_rows} periods ({logs[0].t_s[-1] / 60:.1f} min) made in "
-            f"{time.perf_counter() - t0:.1f} s"
+            f"log: {args.mode}, {logs[0].n_rows} periods ({logs[0].t_s[-1] / 60:.1f} min) "
+            f"made in {time.perf_counter() - t0:.1f} s"
         )
         sc = logs[0].scenario
         segs = make_segments(logs, 2.0)

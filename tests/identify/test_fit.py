@@ -216,3 +216,21 @@ def test_a_driver_lag_far_below_the_period_is_refused_not_fitted(truth_log):
     msg = str(err.value)
     assert "device.driver.time_constant_s" in msg and "rotor_inertia_kg_m2" in msg
     assert "a lag much shorter than the control period" in msg and "\n" not in msg
+
+
+def test_a_position_stream_therapy_log_with_the_servos_pid_is_fitted(tmp_path):
+    """A therapy session streamed into the servos' own PID (P, I and D from the design):
+    the replay runs the firmware's PID around each candidate, its integrator started
+    from the first rows' Present PWM (one row's PWM carries a D kick of a whole encoder
+    tick, so one row alone starts it tens of counts off and the fit absorbed that into a
+    60 % error of the inertia)."""
+    p = truth_logs.emulated_log(
+        tmp_path / "ps.jsonl", TRUTH, *SHORT, "session.mode=position-stream"
+    )
+    logs = load_logs([p])
+    gains = logs[0].header["gains_table"]
+    assert gains["position_i_gain"] > 0 and gains["position_d_gain"] > 0
+    fit = output_error_fit(logs, [parse_free(k, logs[0].scenario) for k in FREE], segment_s=2.0)
+    for key, true in TRUTH.items():
+        tol = 0.02 if key.startswith("patient.") else 0.05
+        assert fit[key].value == pytest.approx(true, rel=tol), (key, fit[key])

@@ -54,6 +54,7 @@ __all__ = [
     "parse_free",
     "output_error_fit",
     "MAX_RELATIVE_STDERR",
+    "WEAK_RELATIVE_STDERR",
     "DEFAULT_BOUND_FACTOR",
 ]
 
@@ -61,6 +62,13 @@ FloatArray = NDArray[np.float64]
 
 #: A free parameter whose relative standard error exceeds this is not identified.
 MAX_RELATIVE_STDERR = 0.5
+#: A free parameter whose relative standard error exceeds this is named in a warning as
+#: weakly determined.  The standard error assumes the model is exact; a small error of
+#: the model (a fixed value, a servo's hidden state) moves a weak estimate by several of
+#: them: against cadel's emulator, the inertia fitted from position-stream therapy logs
+#: of a stiff servo PID had relative standard errors of 2-5 % and errors of 0-19 %,
+#: where the pwm and bam-* experiments give 0.1-0.4 % and errors within 1.5 %.
+WEAK_RELATIVE_STDERR = 0.02
 #: Default bounds of a free parameter without given ones: its value / and * this.
 DEFAULT_BOUND_FACTOR = 4.0
 #: A Jacobian column (in the log-parameter) below this fraction of the largest column's
@@ -441,6 +449,14 @@ def output_error_fit(
                     "fit: the logs tell them apart poorly (an error in a fixed value, or in "
                     "one of them, is absorbed by the other)"
                 )
+    for e in estimates:
+        if e.relative_stderr > WEAK_RELATIVE_STDERR:
+            warnings.append(
+                f"{e.key} is weakly determined by these logs (relative standard error "
+                f"{100 * e.relative_stderr:.1f} %): the error assumes an exact model, and a "
+                "small model error moves a weak estimate by several of them; an experiment "
+                "that excites it (pwm-steps, pwm-chirp, the bam-* motions) pins it"
+            )
     for e in estimates:
         if e.at_bound:
             warnings.append(

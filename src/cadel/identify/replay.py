@@ -80,6 +80,10 @@ COMMAND_DELAY_STEPS = 1
 #: 0.026 deg RMS of motor angle with the true device, against 0.070 deg with 1 tick and
 #: 0.132 deg with 2).  A real servo's write-to-tick timing is not published.
 GOAL_DELAY_STEPS = 0
+#: Rows at the start of a position-stream segment whose Present PWM estimates the servo
+#: integrator's value (one row's PWM carries the D term of one tick of a quantised
+#: position, up to KPD counts: the rows' estimates are averaged).
+INTEGRATOR_ROWS = 20
 #: Default length of a replayed segment [s].
 DEFAULT_SEGMENT_S = 2.0
 #: A row belongs to a segment only when its time step is within this fraction of the
@@ -104,8 +108,9 @@ class ServoLoopInputs:
         PWM limit of the loop [PWM counts].
     supply_v : ndarray, shape (L, S, n_motors)
         Present Input Voltage over each period [V].
-    pwm0_counts : ndarray, shape (S, n_motors)
-        Present PWM at the first row [PWM counts] (the integrator's start).
+    pwm_counts : ndarray, shape (N0, S, n_motors)
+        Present PWM at the first N0 rows [PWM counts], N0 = min(INTEGRATOR_ROWS, L): the
+        integrator's start is estimated from them.
     """
 
     active: NDArray[np.bool_]
@@ -113,7 +118,7 @@ class ServoLoopInputs:
     gains_table: FloatArray
     cap_counts: FloatArray
     supply_v: FloatArray
-    pwm0_counts: FloatArray
+    pwm_counts: FloatArray
 
     def subset(self, keep: NDArray[np.bool_]) -> ServoLoopInputs:
         return ServoLoopInputs(
@@ -122,7 +127,7 @@ class ServoLoopInputs:
             self.gains_table[keep],
             self.cap_counts[keep],
             self.supply_v[:, keep],
-            self.pwm0_counts[keep],
+            self.pwm_counts[:, keep],
         )
 
 
@@ -220,6 +225,7 @@ def make_segments(
                 f"and {lg.dt_s * 1e3:g} ms: replay logs of one rate together"
             )
     length = int(round(segment_s / dt))
+    n0 = min(INTEGRATOR_ROWS, length)
     if not length >= 5:
         raise ConfigError(
             f"segment_s must be at least 5 control periods ({5 * dt:g} s), got {segment_s!r}"
@@ -275,11 +281,11 @@ def make_segments(
                 if gains is not None:
                     parts["goal"].append(lg.command[r - 1 : r + length])
                     parts["g"].append(gains[r])
-                    parts["p0"].append(lg.pwm_duty[r] * PWM_FULL_SCALE)
+                    parts["p0"].append(lg.pwm_duty[r : r + n0] * PWM_FULL_SCALE)
                 else:
                     parts["goal"].append(np.zeros((length + 1, lg.n_motors)))
                     parts["g"].append(np.zeros(3))
-                    parts["p0"].append(np.zeros(lg.n_motors))
+                    parts["p0"].append(np.zeros((n0, lg.n_motors)))
                 r += length
             else:
                 bad = np.flatnonzero(~run)
@@ -299,7 +305,7 @@ def make_segments(
             gains_table=np.asarray(parts["g"], dtype=float),
             cap_counts=np.asarray(parts["cap"], dtype=float),
             supply_v=np.stack(parts["v"], axis=1),
-            pwm0_counts=np.asarray(parts["p0"], dtype=float),
+            pwm_counts=np.stack(parts["p0"], axis=1),
         )
     return Segments(
         log_index=np.asarray(parts["li"], dtype=np.int64),
@@ -503,13 +509,10 @@ def replay_outputs(
         e = goal[0] - pos0
         # the tick before the first row: the error of a shaft moving at the measured speed
         e_prev = e + segs.omega0_rad_s[idx][:, None] * plant_step_s / RAD_PER_TICK
-        # the integrator where the first row's Present PWM says it was (P only: 0)
+        # the integrator where the first rows' Present PWM says it was (P only: 0)
         integ = np.zeros_like(e)
         if (kpi > 0).any():
-            start = (loop.pwm0_counts[idx] - kpp * e - kpd * (e - e_prev)) / np.where(
-                kpi > 0, kpi, 1.0
-            )
-            integ = clamp_integral(start, kpi, cap)  # 0 where there is no I term
+            integ = _integrator_start(segs, idx, goal, kpp, kpi, kpd, cap, plant_step_s, gdelay)
         e_prev = e
     with np.errstate(all="ignore"):
         u_old = np.ascontiguousarray(segs.u_prev_v)
@@ -544,3 +547,50 @@ def replay_outputs(
             th[k] = np.where(alive, x[:, it], np.nan)
             w[k] = np.where(alive, x[:, iw], np.nan)
     return Replay(th, w, pwm_out, int(idx.size))
+
+
+def _integrator_start(
+    segs: Segments,
+    idx: NDArray[np.int64],
+    goal: FloatArray,
+    kpp: FloatArray,
+    kpi: FloatArray,
+    kpd: FloatArray,
+    cap: FloatArray,
+    tick_s: float,
+    gdelay: int,
+) -> FloatArray:
+    """The servo integrator before each looped segment's first tick [tick], shape (s, m).
+
+    Each of the first N0 rows gives one estimate: its Present PWM is the output of the
+    tick before the read, ``KPP e + KPI I + KPD de`` with ``e`` the goal in effect minus
+    the position that tick read (the measured one less one tick of the measured speed)
+    and ``de`` one tick of that speed; the sum of the errors of the ticks in between
+    (the positions interpolated between the reads) carries it back to the first row.
+    Rows whose PWM is at the limit say nothing about ``I`` and are left out; the mean of
+    the others is clamped as the firmware clamps it (0 where there is no I term).
+    """
+    loop = segs.loop
+    assert loop is not None
+    sub = int(round(segs.dt_s / tick_s))
+    pw = loop.pwm_counts[:, idx]  # (N0, s, m)
+    n0 = pw.shape[0]
+    th = np.concatenate([segs.theta0_rad[None, idx], segs.theta_rad[: n0 - 1, idx]]) / RAD_PER_TICK
+    om = np.concatenate([segs.omega0_rad_s[None, idx], segs.omega_rad_s[: n0 - 1, idx]])
+    step_ticks = om * tick_s / RAD_PER_TICK  # (N0, s) one tick of motion [tick]
+    e_last = goal[:n0] - (th - step_ticks)[..., None]
+    de_last = -step_ticks[..., None]
+    safe_ki = np.where(kpi > 0, kpi, 1.0)
+    each = (pw - kpp * e_last - kpd * de_last) / safe_ki  # (N0, s, m)
+    if n0 > 1:
+        # the ticks of period i read positions from th[i] towards th[i + 1]
+        mean_pos = th[:-1] + (sub - 1) / (2 * sub) * (th[1:] - th[:-1])
+        sums = gdelay * (goal[: n0 - 1] - mean_pos[..., None]) + (sub - gdelay) * (
+            goal[1:n0] - mean_pos[..., None]
+        )
+        each = each - np.concatenate([np.zeros_like(each[:1]), np.cumsum(sums, axis=0)])
+    free = np.abs(pw) < cap[None] - 0.5  # unsaturated rows
+    n_free = free.sum(axis=0)
+    mean = np.where(free, each, 0.0).sum(axis=0) / np.maximum(n_free, 1)
+    start = np.where(n_free > 0, mean, each[0])
+    return clamp_integral(start, kpi, cap)
