@@ -378,8 +378,10 @@ def _servo_loops(logs: Sequence[IdentLog]) -> list[dict[str, Any]]:
                 + f" (e-manual {f.emanual_divisor})"
                 + (
                     f": the servo's position loop is {f.emanual_divisor / exact:g}x the "
-                    "strength cadel's gain conversion assumes; [emulator] "
-                    f"position_p_gain_divisor = {exact} makes the emulator carry it"
+                    "strength the e-manual's conversion gives; [device.servo] "
+                    f"position_p_gain_divisor = {exact} makes cadel convert its gains with "
+                    "it (a log fitted writes it there), [emulator] position_p_gain_divisor "
+                    "makes the emulator carry it"
                     if differs and exact
                     else ""
                 )

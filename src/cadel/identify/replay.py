@@ -448,8 +448,9 @@ def replay_outputs(
         Round the goal and the predicted Present Position to whole encoder ticks before
         the servo's loop reads them, as a servo does.  Off by default: against cadel's
         emulator (whose servos do round) it changes the RMS error of the replayed motor
-        angle by 0.0002 deg (0.0260 against 0.0262), and it makes the replay piecewise constant in the parameters, so the
-        finite-difference Jacobian of a fit reads noise.
+        angle by 0.0002 deg (0.0260 against 0.0262 on bam-* logs), and it makes the
+        replay piecewise constant in the parameters, so the finite-difference Jacobian
+        of a fit reads noise.
 
     Returns
     -------
@@ -513,7 +514,6 @@ def replay_outputs(
         integ = np.zeros_like(e)
         if (kpi > 0).any():
             integ = _integrator_start(segs, idx, goal, kpp, kpi, kpd, cap, plant_step_s, gdelay)
-        e_prev = e
     with np.errstate(all="ignore"):
         u_old = np.ascontiguousarray(segs.u_prev_v)
         for k in range(L):
