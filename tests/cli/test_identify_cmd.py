@@ -19,6 +19,7 @@ from identify import truth_logs
 
 from cadel.cli.main import main
 from cadel.config import load_scenario
+from cadel.errors import ConfigError
 from cadel.session.emulated import emulated_device
 
 TRUTH = {
@@ -367,3 +368,24 @@ def test_the_motor_constants_line_is_errata_2_by_hand():
         f"k_m = {kt / den:.5g} rad/(V*s), T_m = {r * inertia / den * 1e3:.4g} ms, "
         f"m g l_c = {grav:.5g} N*m"
     ), line
+
+
+def test_servos_of_two_firmwares_in_the_logs_to_fit_are_refused():
+    """One device has one firmware: logs whose servos measure 128 and 256 cannot be
+    fitted together (the replay through the servo's loop needs the one divisor)."""
+    from cadel.cli.identify_cmd import _with_measured_divisor
+
+    servo = [
+        {"log": "a.jsonl", "motor": 1, "divisor_exact": 256},
+        {"log": "b.jsonl", "motor": 1, "divisor_exact": 128},
+    ]
+    with pytest.raises(ConfigError) as err:
+        _with_measured_divisor(load_scenario(None), servo, {"a.jsonl", "b.jsonl"}, [])
+    msg = str(err.value)
+    assert "128 in b.jsonl and 256 in a.jsonl" in msg and "\n" not in msg
+    # a held-out log's divisor is not used for the fit: one firmware left, no error
+    base, measured, note, found = _with_measured_divisor(
+        load_scenario(None), servo, {"a.jsonl"}, []
+    )
+    assert found == 256 and base.device.servo.position_p_gain_divisor == 256
+    assert list(measured) == ["device.servo.position_p_gain_divisor"] and "a.jsonl" in note
