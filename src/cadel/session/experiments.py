@@ -309,9 +309,7 @@ def plan_experiment(scenario: Scenario, name: str, settings: Sequence[str] = ())
             c = RAD_PER_TICK * PWM_FULL_SCALE / model.supply_voltage_v
             div = model.position_gain_divisors[0]
             kp_si = (
-                xl430.gain_from_table(
-                    "position_p_gain", spec.gains_table["position_p_gain"], div
-                )
+                xl430.gain_from_table("position_p_gain", spec.gains_table["position_p_gain"], div)
                 / c
             )
             conv = xl430.position_gains_from_pid(
