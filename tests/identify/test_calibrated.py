@@ -217,14 +217,18 @@ def test_a_scenario_file_is_edited_in_place_with_its_comments(tmp_path):
     assert _flat(tomllib.loads(text)).keys() - want.keys() == {"device.motor.rotor_inertia_kg_m2"}
 
 
-def test_a_file_without_the_table_is_written_whole(tmp_path):
-    src = default_scenario_text()
+def test_a_file_without_the_table_gets_it_at_its_end_with_its_comments_kept(tmp_path):
+    src = "# a comment of mine\n" + default_scenario_text()
     src = src[: src.index("[device.motor]")] + src[src.index("[device.gearbox]") :]
     (tmp_path / "mine.toml").write_text(src)
     base = load_scenario(tmp_path / "mine.toml")
     fit = _fake_fit(base, {"device.motor.no_load_speed_rpm": 55.5})
     text = calibrated_scenario_text(src, fit, ["a.jsonl"])
-    assert "[device.motor]" in text
+    lines = text.splitlines()
+    assert "# a comment of mine" in lines
+    at = lines.index("[device.motor]")
+    assert at > lines.index("[emulator]")  # appended after the file's last table
+    assert lines[at + 1].startswith("# identified: 55.5")
     path = tmp_path / "c.toml"
     path.write_text(text)
     got, want = dict(load_scenario(path).flat_items()), dict(base.flat_items())
@@ -271,3 +275,25 @@ def test_the_default_file_keeps_its_comments_when_written_whole():
     missing = [ln for ln in kept if ln not in text]
     # only comments that stand on their own (not above a key or a table) are left out
     assert len(missing) <= 3, missing
+
+
+def test_a_measured_servo_divisor_is_written_into_an_older_file_without_the_table(tmp_path):
+    """A scenario file from before [device.servo]: the divisor cadel identify measured
+    is added with its comment, and the file's own comments and values stay."""
+    src = "# my device\n" + default_scenario_text()
+    src = src[: src.index("[device.servo]")] + src[src.index("[patient]") :]
+    (tmp_path / "old.toml").write_text(src)
+    base = load_scenario(tmp_path / "old.toml")
+    key = "device.servo.position_p_gain_divisor"
+    fit = _fake_fit(base.with_overrides([f"{key}=256"]), {"patient.forearm_mass_kg": 2.0})
+    why = "measured: the servos' position loop divides KPP(TBL) by 256; was 128"
+    text = calibrated_scenario_text(src, fit, ["bam.jsonl"], measured={key: why})
+    lines = text.splitlines()
+    assert "# my device" in lines
+    at = lines.index("[device.servo]")
+    assert lines[at + 1] == f"# {why}" and lines[at + 2] == "position_p_gain_divisor = 256"
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    sc = load_scenario(path)
+    assert sc.device.servo.position_p_gain_divisor == 256
+    assert sc.device.servo.position_d_gain_divisor == 16  # the rest of the table: defaults

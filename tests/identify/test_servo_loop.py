@@ -258,3 +258,54 @@ def test_cadel_identify_fits_a_bam_log_with_the_divisor_it_measured(bam_log, tmp
     # the emulated forearm is the scenario's (1.6 kg): found through the servo's loop
     assert sc.patient.forearm_mass_kg == pytest.approx(1.6, rel=0.02)
     assert "Servo P-gain divisor 256 measured in bam.jsonl" in (out / "report.html").read_text()
+
+
+def test_a_row_without_a_goal_ends_a_looped_segment(bam_log):
+    """A failed Goal Position write (or a stop) logs no command: the servo's loop cannot
+    be replayed across it, so no segment spans it and the replay stays finite."""
+    import dataclasses
+
+    from cadel.identify.logdata import load_logs
+    from cadel.identify.replay import make_segments, replay
+    from cadel.model.plant import DeviceModel
+
+    lg = load_logs([bam_log])[0]
+    k = int(make_segments([lg], 1.0).start_row[1]) + 30
+    cmd = lg.command.copy()
+    cmd[k] = np.nan
+    broken = dataclasses.replace(lg, command=cmd)
+    segs = make_segments([broken], 1.0)
+    used = segs.start_row[:, None] + np.arange(-1, segs.length)[None, :]  # rows r-1 .. r+L-1
+    assert not np.isin(k, used).any()
+    model = DeviceModel.from_scenario(
+        broken.scenario.with_overrides(["device.servo.position_p_gain_divisor=256"])
+    )
+    th, _ = replay(model, segs)
+    assert np.isfinite(th).all()
+
+
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        ({"position_p_gain": "abc"}, "gains_table.position_p_gain must be a table value"),
+        ({"position_p_gain": 171, "position_i_gain": -5}, "gains_table.position_i_gain"),
+        ({"position_p_gain": True}, "got bool True"),
+        ({"position_p_gain": 171.5}, "a whole number 0..16383, got float 171.5"),
+        ([171], "gains_table must be a table of servo gains, got list [171]"),
+    ],
+)
+def test_a_malformed_gains_table_is_one_clear_line(bam_log, table, message):
+    import dataclasses
+
+    from cadel.errors import ConfigError
+    from cadel.identify.logdata import load_logs
+    from cadel.identify.replay import make_segments
+    from cadel.identify.servo_loop import servo_gain_fits
+
+    lg = load_logs([bam_log])[0]
+    bad = dataclasses.replace(lg, header={**lg.header, "gains_table": table})
+    for call in (lambda: make_segments([bad], 1.0), lambda: servo_gain_fits(bad)):
+        with pytest.raises(ConfigError) as err:
+            call()
+        assert message in str(err.value) and "\n" not in str(err.value)
+        assert "bam.jsonl" in str(err.value)

@@ -48,6 +48,13 @@ def test_the_integrator_sums_ticks_and_is_clamped_to_its_share_of_the_limit():
     assert integral_limit(0.0, 885.0) == 0.0 and clamp_integral(50.0, 0.0, 885.0) == 0.0
 
 
+def test_a_nan_error_stays_nan_in_both_paths():
+    """As np.clip does: min/max alone would saturate a NaN to the limit."""
+    scalar = position_loop(float("nan"), 0.0, 0.0, 5.0, 0.0, 0.0, 885.0)[0]
+    array = position_loop(np.array([np.nan]), np.zeros(1), np.zeros(1), 5.0, 0.0, 0.0, 885.0)[0]
+    assert np.isnan(scalar) and np.isnan(array[0])
+
+
 def test_feed_forward_adds_before_the_limit():
     assert position_loop(0.0, 0.0, 0.0, 5.0, 0.0, 0.0, 885.0, feedforward=40.0)[0] == 40.0
     assert position_loop(0.0, 0.0, 0.0, 5.0, 0.0, 0.0, 30.0, feedforward=40.0)[0] == 30.0

@@ -475,7 +475,8 @@ def gain_from_table(name: str, value: int, divisor: int | None = None) -> float:
     """Internal controller gain of a gain item, e.g. KPP = KPP(TBL)/128 (the e-manual's
     divisor, or ``divisor``: a servo's measured one, ``device.servo``)."""
     try:
-        return value / (GAIN_DIVISORS[name] if divisor is None else divisor)
+        emanual = GAIN_DIVISORS[name]
+        return value / (emanual if divisor is None else divisor)
     except KeyError as err:
         raise ConfigError(
             f"gain name must be one of {sorted(GAIN_DIVISORS)}, got {name!r}"
@@ -486,7 +487,8 @@ def gain_to_table(name: str, gain: float, divisor: int | None = None) -> int:
     """Table value of a gain item for an internal gain (nearest integer), with the
     e-manual's divisor or ``divisor`` (a servo's measured one, ``device.servo``)."""
     try:
-        return int(round(gain * (GAIN_DIVISORS[name] if divisor is None else divisor)))
+        emanual = GAIN_DIVISORS[name]
+        return int(round(gain * (emanual if divisor is None else divisor)))
     except KeyError as err:
         raise ConfigError(
             f"gain name must be one of {sorted(GAIN_DIVISORS)}, got {name!r}"
@@ -615,10 +617,11 @@ def position_gains_from_pid(
         "position_i_gain": ki_v_per_rad_s * period_s * c,
         "position_d_gain": kd_v_s_per_rad * c / period_s,
     }
-    div = {k: int((divisors or {}).get(k, GAIN_DIVISORS[k])) for k in internal}
-    for k, d in div.items():
-        if not d >= 1:
+    given = {k: (divisors or {}).get(k, GAIN_DIVISORS[k]) for k in internal}
+    for k, d in given.items():
+        if isinstance(d, bool) or not isinstance(d, int) or d < 1:
             raise ConfigError(f"the divisor of {k} must be a whole number >= 1, got {d!r}")
+    div = {k: int(d) for k, d in given.items()}
     table = {k: max(0, min(16383, gain_to_table(k, v, div[k]))) for k, v in internal.items()}
     return PositionGainConversion(
         float(kp_v_per_rad),

@@ -159,7 +159,8 @@ def calibrated_scenario_text(
     values.update({key: _lookup(expected, key) for key in measured})
     top = [
         f"# cadel scenario calibrated by `cadel identify` ({when}): only the values marked",
-        "# 'identified' below differ from the scenario the logs were fitted against.",
+        "# 'identified' or 'measured' below differ from the scenario the logs were fitted",
+        "# against.",
     ]
     for ln in header:
         top += textwrap.wrap(
@@ -175,7 +176,11 @@ def calibrated_scenario_text(
         text = _edit_in_place(base, values, comments)
         if text is not None:
             text = "\n".join(top) + "\n#\n" + text
-            if _reads_back(text) != expected:
+            try:
+                same = _reads_back(text) == expected
+            except ConfigError:
+                same = False  # e.g. a table added that the file defines inline
+            if not same:
                 text = None  # an unusual layout: write the values in full instead
     if text is None:
         text = "\n".join(top) + "\n" + _serialise(expected, comments)
@@ -267,7 +272,10 @@ def _edit_in_place(text: str, values: Mapping[str, Any], comments: Mapping[str, 
         else:
             parent, _, name = key.rpartition(".")
             if parent not in headers:
-                return None
+                # a table the file does not have (an older scenario: [device.servo]) is
+                # added at its end; the caller's read-back refuses an unusual layout
+                lines += ["", f"[{parent}]"]
+                headers[parent] = len(lines) - 1
             at = headers[parent] + 1
             inserts.setdefault(at, []).extend(
                 [*comments[key].splitlines(), f"{_key(name)} = {new}"]

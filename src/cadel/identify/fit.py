@@ -414,11 +414,11 @@ def output_error_fit(
             if p > 1 and other != weak
             else "it barely changes the replay"
         )
-        keys = (free[weak].key, free[other].key)
+        pair_keys = (free[weak].key, free[other].key)
         why = (
             "a lag much shorter than the control period delays the logged response as an "
             "inertia does: keep the driver's assumed lag, or log faster"
-            if any(k.endswith("time_constant_s") for k in keys)
+            if any(k.endswith("time_constant_s") for k in pair_keys)
             else "a torque the logs cannot scale: the datasheet's torque constant or the "
             "forearm's weighed mass"
         )

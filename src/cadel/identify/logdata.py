@@ -29,7 +29,14 @@ from cadel.errors import ConfigError
 from cadel.hardware.log import EXPERIMENT_COLUMNS, SessionLog, command_unit, read_log
 from cadel.hardware.log_scenario import log_scenario, scenario_differences
 
-__all__ = ["IdentLog", "load_logs", "MIN_ROWS", "IDENTIFIED_SECTIONS", "TICK_WRAP_MS"]
+__all__ = [
+    "IdentLog",
+    "load_logs",
+    "position_gains_table",
+    "MIN_ROWS",
+    "IDENTIFIED_SECTIONS",
+    "TICK_WRAP_MS",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -42,6 +49,11 @@ IDENTIFIED_SECTIONS: tuple[str, ...] = ("device", "patient")
 TICK_WRAP_MS = 32768
 #: Per-motor signals every identification needs (the log's column bases).
 NEEDED = ("theta_rad", "omega_rad_s", "pwm_duty", "voltage_v")
+
+
+#: The Position PID items of a log header's ``gains_table`` and their table range.
+POSITION_GAIN_ITEMS = ("position_p_gain", "position_i_gain", "position_d_gain")
+GAIN_TABLE_MAX = 16383
 
 
 @dataclass(frozen=True)
@@ -116,6 +128,45 @@ class IdentLog:
     @property
     def name(self) -> str:
         return self.path.name
+
+
+def position_gains_table(log: IdentLog) -> dict[str, int] | None:
+    """The Position PID gains the session wrote, from the log header's ``gains_table``.
+
+    Returns
+    -------
+    dict of str to int or None
+        ``position_p_gain``, ``position_i_gain``, ``position_d_gain`` table values (an
+        absent I or D is 0); None when the header holds no P gain (absent or null).
+
+    Raises
+    ------
+    ConfigError
+        A ``gains_table`` that is not a table, or an item that is not a whole number
+        0..16383 (named, with its value).
+    """
+    table = log.header.get("gains_table")
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise ConfigError(
+            f"session log {log.name!r}: gains_table must be a table of servo gains, got "
+            f"{type(table).__name__} {table!r}"
+        )
+    if table.get("position_p_gain") is None:
+        return None
+    out: dict[str, int] = {}
+    for k in POSITION_GAIN_ITEMS:
+        v = table.get(k, 0)
+        v = 0 if v is None else v
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+        if not (ok and float(v).is_integer() and 0 <= v <= GAIN_TABLE_MAX):
+            raise ConfigError(
+                f"session log {log.name!r}: gains_table.{k} must be a table value, a whole "
+                f"number 0..{GAIN_TABLE_MAX}, got {type(v).__name__} {v!r}"
+            )
+        out[k] = int(v)
+    return out
 
 
 def load_logs(paths: Sequence[str | Path]) -> list[IdentLog]:

@@ -31,8 +31,9 @@ read once a period, is only the last tick's output and not what was applied befo
 segments replay the *goal positions* the host wrote through the firmware's law
 (:func:`cadel.model.servo.position_loop`, the function the emulated servos run) around
 the candidate plant, tick by tick: the error between the goal in effect (the previous
-period's for the first ``command_delay_steps`` ticks) and the predicted Present
-Position, rounded to whole encoder ticks as the servo reads it, drives the loop with the
+period's for the first ``goal_delay_steps`` ticks, default GOAL_DELAY_STEPS = 0) and the
+predicted Present Position (rounded to whole encoder ticks, as the servo reads it, only
+with ``quantize=True``) drives the loop with the
 gains the log's header (or its ``servo_p_gain_table`` column) says were written, divided
 by the model's ``position_gain_divisors`` (``device.servo``: the e-manual's unless
 measured), limited by ``session.pwm_limit``, times the measured supply.  Logs of the two
@@ -48,7 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cadel.errors import ConfigError
-from cadel.identify.logdata import IdentLog
+from cadel.identify.logdata import IdentLog, position_gains_table
 from cadel.model.plant import DeviceModel, NonlinearPlant
 from cadel.model.servo import clamp_integral, position_loop
 from cadel.units import PWM_FULL_SCALE, RAD_PER_TICK
@@ -256,6 +257,10 @@ def make_segments(
         ok = lg.usable.copy()
         if phases is not None:
             ok &= np.isin(lg.phase.astype(str), list(phases))
+        if looped:
+            # a row without a goal written (a failed write, a stop) holds no command to
+            # replay through the servo's loop: it ends the segment
+            ok &= np.all(np.isfinite(lg.command), axis=1)
         steady = np.abs(np.diff(lg.t_s) - dt) <= PERIOD_TOLERANCE * dt
         # row r can start a period r -> r+1 when both rows are usable and the step is regular
         link = ok[:-1] & ok[1:] & steady
@@ -331,16 +336,13 @@ def _row_gains(lg: IdentLog) -> FloatArray:
     ConfigError
         A position-stream log whose header holds no position P gain.
     """
-    table = lg.header.get("gains_table") or {}
-    if not isinstance(table, dict) or "position_p_gain" not in table:
+    table = position_gains_table(lg)
+    if table is None:
         raise ConfigError(
             f"session log {lg.name!r} ran in position-stream mode but its header holds no "
             "servo gains (gains_table.position_p_gain): its servo loop cannot be replayed"
         )
-    row = [
-        float(table.get(k, 0) or 0)
-        for k in ("position_p_gain", "position_i_gain", "position_d_gain")
-    ]
+    row = [float(table[k]) for k in ("position_p_gain", "position_i_gain", "position_d_gain")]
     out = np.tile(np.asarray(row, dtype=float), (lg.n_rows, 1))
     col = lg.extra.get("servo_p_gain_table")
     if col is not None:
@@ -443,7 +445,7 @@ def replay_outputs(
         (0 .. steps per period).
     goal_delay_steps : int
         Servo ticks at the start of each period whose loop still uses the previous goal
-        (0 .. steps per period).
+        (0 .. steps per period - 1).
     quantize : bool
         Round the goal and the predicted Present Position to whole encoder ticks before
         the servo's loop reads them, as a servo does.  Off by default: against cadel's
@@ -462,13 +464,14 @@ def replay_outputs(
             f"the control period {segs.dt_s:g} s must be a whole number of plant steps "
             f"{plant_step_s:g} s"
         )
-    for label, value in (
-        ("command_delay_steps", command_delay_steps),
-        ("goal_delay_steps", goal_delay_steps),
+    for label, value, top in (
+        ("command_delay_steps", command_delay_steps, sub),
+        # the last tick of a period uses the period's own goal (the integrator's start)
+        ("goal_delay_steps", goal_delay_steps, sub - 1),
     ):
-        if not 0 <= int(value) <= sub:
+        if not 0 <= int(value) <= top:
             raise ConfigError(
-                f"{label} must be within 0..{sub} (plant steps per period), got {value!r}"
+                f"{label} must be within 0..{top} (plant steps per period), got {value!r}"
             )
     delay = int(command_delay_steps)
     gdelay = int(goal_delay_steps)

@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from cadel.errors import ConfigError
 from cadel.identify.estimators import LinearFit, _vector, least_squares
-from cadel.identify.logdata import IdentLog
+from cadel.identify.logdata import IdentLog, position_gains_table
 from cadel.units import GAIN_DIVISORS, PWM_FULL_SCALE, RAD_PER_TICK
 
 #: The firmware's control tick [s] (e-manual: the position loop runs every 1 ms, the
@@ -285,12 +285,8 @@ def servo_gain_fits(log: IdentLog) -> tuple[ServoGainFit, ...] | None:
     """
     if log.mode != "position-stream":
         return None
-    gains = log.header.get("gains_table") or {}
-    if (
-        not isinstance(gains, dict)
-        or gains.get("position_i_gain", 0)
-        or gains.get("position_d_gain", 0)
-    ):
+    gains: dict[str, int] = position_gains_table(log) or {}
+    if gains.get("position_i_gain", 0) or gains.get("position_d_gain", 0):
         return None
     col = log.extra.get("servo_p_gain_table")
     kps = {float(v) for v in col[np.isfinite(col)]} if col is not None else set()

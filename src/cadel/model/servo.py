@@ -84,7 +84,8 @@ def position_loop(
     kpp, kpi, kpd : float or ndarray
         Internal gains (table value / divisor) [PWM counts per tick].
     cap : float or ndarray
-        PWM limit in effect [PWM counts], >= 0.
+        PWM limit in effect [PWM counts], >= 0 (the callers' Goal PWM and PWM Limit are;
+        a negative one is not a limit).
     feedforward : float or ndarray
         The profile's feed-forward ``KFF1 v + KFF2 a`` [PWM counts].
 
@@ -107,5 +108,6 @@ def position_loop(
     if isinstance(raw, np.ndarray):
         pwm = np.clip(raw, -np.asarray(cap), np.asarray(cap))
     else:
-        pwm = max(-cap, min(cap, raw))
+        # as np.clip: a NaN stays NaN (min/max would saturate it)
+        pwm = raw if raw != raw else max(-cap, min(cap, raw))
     return pwm, integ
