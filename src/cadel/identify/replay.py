@@ -38,6 +38,10 @@ gains the log's header (or its ``servo_p_gain_table`` column) says were written,
 by the model's ``position_gain_divisors`` (``device.servo``: the e-manual's unless
 measured), limited by ``session.pwm_limit``, times the measured supply.  Logs of the two
 modes replay together in one batch.
+
+Long module: the segments of both kinds of log, the voltage replay, the replay through
+the servo's loop and the integrator's start are one feature -- a batch of segments
+replayed together, mixed -- and share the segments' layout.
 """
 
 from __future__ import annotations

@@ -60,7 +60,7 @@ def clamp_integral(integ: T, ki: T | float, cap: T | float) -> T:
     lim = integral_limit(ki, cap)  # type: ignore[type-var]
     if isinstance(integ, np.ndarray) or isinstance(lim, np.ndarray):
         return np.clip(integ, -lim, lim)
-    return max(-lim, min(lim, integ))
+    return max(-lim, min(lim, integ)) if lim > 0 else 0.0
 
 
 def position_loop(

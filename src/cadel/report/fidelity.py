@@ -19,6 +19,9 @@ Present PWM too.  ``profile`` mode's PWM is not predicted (the servo's profile g
 is not modelled here).
 
 :func:`fidelity_html` writes the self-contained report (figures embedded as PNG).
+
+Long module: the comparisons of the logs and the page that shows them (its figures and
+tables) are one feature.
 """
 
 from __future__ import annotations
