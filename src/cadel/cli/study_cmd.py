@@ -52,6 +52,33 @@ from cadel.io import atomic_directory
     is_flag=True,
     help="Also the gain and phase margins of every patient's sampled loop (about 30 ms each).",
 )
+@click.option(
+    "--percentile",
+    type=float,
+    default=95.0,
+    show_default=True,
+    help="The summary's percentile on the worse side of each metric, in (0, 100).",
+)
+@click.option(
+    "--chunk-rows",
+    type=int,
+    default=None,
+    help="Patients per chunk (one engine call per controller; the unit a Dask worker gets).",
+)
+@click.option(
+    "--dask-local",
+    "dask_local",
+    type=int,
+    default=None,
+    metavar="N",
+    help="Run the chunks on a distributed.LocalCluster of N worker processes (cadel[dask]).",
+)
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="tcp://HOST:8786",
+    help="Run the chunks on the Dask scheduler at this address (cadel[dask]).",
+)
 def study(
     scenario: Path | None,
     overrides: tuple[str, ...],
@@ -62,6 +89,10 @@ def study(
     grid: bool,
     settings: str,
     with_margins: bool,
+    percentile: float,
+    chunk_rows: int | None,
+    dask_local: int | None,
+    scheduler: str | None,
 ) -> None:
     """Simulate SCENARIO's controllers on every patient of its [population].
 
@@ -78,10 +109,33 @@ def study(
       cadel study
       cadel study -n 1000 --seed 3 --controllers pid-spec+ff,lqr-bryson+ff
       cadel study --imperfections real,ideal --out study
+      cadel study -n 10000 --dask-local 2
+      cadel study -n 100000 --scheduler tcp://10.0.0.5:8786
+
+    By default the chunks run in this process (the engine's threads over the cores)
+    and no Dask process is started; with --dask-local or --scheduler they run on Dask
+    workers, and the results are the same, bit for bit, in patient order.  A worker
+    lost mid-study has its chunks run again elsewhere.
     """
     from cadel.report.study import write_study
+    from cadel.sim.executors import open_executor
     from cadel.sim.population import grid_population, sample_population
-    from cadel.sim.population_study import SETTINGS, run_study
+    from cadel.sim.population_study import (
+        DEFAULT_CHUNK_ROWS,
+        SETTINGS,
+        check_percentile,
+        percentile_key,
+        run_study,
+    )
+
+    check_percentile(percentile, "--percentile")
+    if chunk_rows is not None and chunk_rows < 1:
+        raise ConfigError(f"--chunk-rows must be >= 1, got {chunk_rows}")
+    if dask_local is not None and scheduler is not None:
+        raise ConfigError(
+            "--dask-local starts a cluster and --scheduler joins one: give one of them, "
+            f"got --dask-local {dask_local} and --scheduler {scheduler!r}"
+        )
 
     chosen_settings = [s.strip() for s in settings.split(",") if s.strip()]
     bad = [s for s in chosen_settings if s not in SETTINGS]
@@ -103,18 +157,23 @@ def study(
     )
     for r in pop.refused[:5]:
         console.print(f"  refused patient {r.patient.index}: {r.reason}", markup=False)
-    with Progress(
-        TextColumn("[progress.description]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-    ) as prog:
-        task = prog.add_task("designing", total=None)
+    events: list[str] = []
+    executor = open_executor(scheduler=scheduler, local_workers=dask_local, on_event=events.append)
+    with (
+        executor,
+        Progress(
+            TextColumn("[progress.description]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+        ) as prog,
+    ):
+        task = prog.add_task(f"designing ({executor.description})", total=None)
 
         def tick(what: str, done: int, total: int) -> None:
-            prog.update(task, completed=done, total=total, description=f"simulating {what}")
+            prog.update(task, completed=done, total=total, description=f"simulating: {what}")
 
         result = run_study(
             sc,
@@ -122,6 +181,9 @@ def study(
             names=chosen_names(names),
             settings=chosen_settings,
             with_margins=with_margins,
+            percentile=percentile,
+            chunk_rows=DEFAULT_CHUNK_ROWS if chunk_rows is None else chunk_rows,
+            executor=executor,
             progress=tick,
         )
         prog.update(task, description="writing the report")
@@ -134,12 +196,13 @@ def study(
     table = Table(title=f"{len(pop.patients)} patients of {sc.source}")
     for col in ("setting", "controller"):
         table.add_column(col)
+    pk = percentile_key(percentile)
     for col in (
         "peak err elbow\nmedian [deg]",
-        "p95 [deg]",
+        f"{pk} [deg]",
         "worst [deg]",
-        "min tension\np95 [N]",
-        "phase margin\np95 [deg]",
+        f"min tension\n{pk} [N]",
+        f"phase margin\n{pk} [deg]",
         "stable",
         "unsaturated",
         "tension ok",
@@ -150,10 +213,10 @@ def study(
             s["setting"],
             escape(s["controller"]),
             number_text(s["peak_error_elbow_deg_median"]),
-            number_text(s["peak_error_elbow_deg_p95"]),
+            number_text(s[f"peak_error_elbow_deg_{pk}"]),
             number_text(s["peak_error_elbow_deg_worst"]),
-            number_text(s["min_tension_n_p95"]),
-            number_text(s["phase_margin_deg_p95"]),
+            number_text(s[f"min_tension_n_{pk}"]),
+            number_text(s[f"phase_margin_deg_{pk}"]),
             f"{100 * s['fraction_stable']:.0f} %",
             f"{100 * s['fraction_unsaturated']:.0f} %",
             f"{100 * s['fraction_tension']:.0f} %",
@@ -170,7 +233,10 @@ def study(
             highlight=False,
             soft_wrap=True,
         )
+    for e in events:
+        console.print(e, markup=False, highlight=False, soft_wrap=True)
     console.print(
-        f"{result.n_simulations} cycle simulations in {result.wall_time_s:.1f} s; "
-        f"report written to {out_dir}/report.html"
+        f"{result.n_simulations} cycle simulations in {result.wall_time_s:.1f} s "
+        f"({result.chunks} chunks on {result.executor}); report written to "
+        f"{out_dir}/report.html"
     )

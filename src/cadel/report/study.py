@@ -32,6 +32,7 @@ from cadel.sim.imperfections import ideal_scenario, imperfections
 from cadel.sim.population_study import (
     SUMMARY_METRICS,
     StudyResult,
+    percentile_key,
     summarise,
     worst_patients,
 )
@@ -216,6 +217,9 @@ def write_study(out: Path, result: StudyResult) -> dict[str, Any]:
         "controllers": list(result.controllers),
         "n_simulations": result.n_simulations,
         "wall_time_s": result.wall_time_s,
+        "percentile": result.percentile,
+        "executor": result.executor,
+        "chunks": result.chunks,
         "summary": summary,
         "nominal": result.nominal,
         "worst": worst,
@@ -240,16 +244,19 @@ def _html(result: StudyResult, payload: dict[str, Any], figures: list[tuple[str,
         f"<p>scenario <code>{html.escape(result.scenario.source)}</code>; "
         f"{pop['valid']} patients simulated of {pop['drawn']} {pop['mode']}d (seed {pop['seed']}), "
         f"{pop['refused']} refused; {payload['n_simulations']} cycle simulations in "
-        f"{payload['wall_time_s']:.1f} s.  The controllers are designed on the scenario's own "
-        "patient; each patient is the simulated plant.</p>",
+        f"{payload['wall_time_s']:.1f} s ({payload['chunks']} chunks on "
+        f"{html.escape(str(payload['executor']))}).  The controllers are designed on the "
+        "scenario's own patient; each patient is the simulated plant.</p>",
     ]
     for s, imp in payload["imperfections"].items():
         parts.append(f"<p class=note>{html.escape(s)}: {html.escape(imp['line'])}</p>")
+    pk = percentile_key(result.percentile)
+    q = float(result.percentile)
     cols = [("setting", "setting"), ("controller", "controller")]
     for key in ("peak_error_elbow_deg", "rms_error_elbow_deg", "min_tension_n", "phase_margin_deg"):
         cols += [
             (f"{key}_median", f"{key} median"),
-            (f"{key}_p95", f"{key} p95"),
+            (f"{key}_{pk}", f"{key} {pk}"),
             (f"{key}_worst", f"{key} worst"),
         ]
     cols += [
@@ -259,8 +266,8 @@ def _html(result: StudyResult, payload: dict[str, Any], figures: list[tuple[str,
     ]
     parts += [
         "<h2>Per controller over the population</h2>",
-        "<p>p95 and worst are on the worse side: the 5th percentile and the minimum for "
-        "the tension and the margins.</p>",
+        f"<p>{pk} and worst are on the worse side: the {100 - q:g}th percentile and the "
+        "minimum for the tension and the margins.</p>",
         _table(payload["summary"], cols),
     ]
     ncols = [("setting", "setting"), ("controller", "controller")] + [

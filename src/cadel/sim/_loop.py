@@ -33,6 +33,7 @@ from cadel.model._kernels import (
     step_lanes,
     step_work,
 )
+from cadel.sim._stream import accumulate_lanes
 
 #: Columns of the recorded signals, per row and recorded sample.
 RECORD = (
@@ -102,9 +103,11 @@ def _record(
     lo: int,
     ir: int,
     rec: np.ndarray,
+    write: bool,
 ) -> None:
-    """Record the live rows of a chunk at one sample from the forces ``F`` of that state;
-    ``A`` (6, rows) is scratch."""
+    """The sample values of a chunk's rows from the forces ``F`` of that state into ``A``
+    (6, rows): acceleration, lowest tension, armature voltage and current of motor 1,
+    cable torque on its shaft; with ``write``, record the live rows at record ``ir``."""
     nd, n_mot = lay[0], lay[1]
     kt, fm, im, iR = mot[0], mot[4], mot[5], 1.0 / geo[4]
     fric = mot[8] > 0.0 or mot[10] != 0.0  # as forces_lanes
@@ -127,6 +130,8 @@ def _record(
                 A[2, r] = T[0, r]
                 A[3, r] = T[1, r]
                 A[4, r] = load
+    if not write:
+        return
     for r in range(L):
         if alive[r]:
             q = lo + r
@@ -174,6 +179,11 @@ def run_chunk(
     delay: int,
     record_every: int,
     rec: np.ndarray,
+    stream: bool,
+    sref: np.ndarray,
+    wtab: np.ndarray,
+    sp: np.ndarray,
+    acc: np.ndarray,
 ) -> None:
     """Simulate rows ``lo:hi`` for ``n_steps`` controller samples; fill their ``rec``.
 
@@ -191,6 +201,10 @@ def run_chunk(
     delay : measurement delay in samples.
     rec : (rows, n_rec, N_RECORD) output, one record every ``record_every`` samples,
         pre-filled with NaN: a row whose state diverges keeps NaN from there on.
+    stream, sref, wtab, sp, acc : with ``stream``, every sample is added to the rows'
+        accumulators ``acc`` (rows, N_ACC) by :func:`cadel.sim._stream.accumulate_lanes`
+        (its per-sample inputs ``sref``, windows ``wtab`` and scalars ``sp``); ``rec`` may
+        then have no record (n_rec 0).
     """
     rows, nx = X0.shape
     nm = lay[1]
@@ -278,6 +292,11 @@ def run_chunk(
         delay,
         record_every,
         rec,
+        stream,
+        sref,
+        wtab,
+        sp,
+        acc,
     )
 
 
@@ -334,6 +353,11 @@ def _sampled_steps(
     delay: int,
     record_every: int,
     rec: np.ndarray,
+    stream: bool,
+    sref: np.ndarray,
+    wtab: np.ndarray,
+    sp: np.ndarray,
+    acc: np.ndarray,
 ) -> None:
     """The time loop of :func:`run_chunk` over arrays it allocated.
 
@@ -380,7 +404,8 @@ def _sampled_steps(
         for sub in range(substeps):
             first = k == 0 and sub == 0
             refresh = (k * substeps + sub) % REFRESH_EVERY == 0
-            record = sub == 0 and k % record_every == 0 and ir < n_rec
+            write = sub == 0 and k % record_every == 0 and ir < n_rec
+            record = write or (sub == 0 and stream)
             # the step writes its result over X (it reads X only before writing), except
             # when the start state is still to be recorded
             step_lanes(
@@ -414,8 +439,12 @@ def _sampled_steps(
                     # the first step evaluated the forces again at its predicted end
                     forces_lanes(X, U, geo, mot, lay, LD, F, T)
                 # F holds the forces of the state X at the start of the step
-                _record(X, U, U0, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec)
-                ir += 1
+                _record(X, U, U0, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec, write)
+                if stream:
+                    accumulate_lanes(
+                        X, alive, A, U0, Vo, ref[k, 0], k, sref, wtab, sp, geo, lo, acc
+                    )
+                ir += write
                 _copy(XN, X)
         # an unstable loop diverges: its row keeps NaN in the record from here on
         n_alive = 0
@@ -626,7 +655,7 @@ def _continuous_steps(
         if k % record_every == 0 and ir < n_rec:
             if first:
                 forces_lanes(Z, UM, geo, mot, lay, LD, F, T)
-            _record(Z, UM, Uo, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec)
+            _record(Z, UM, Uo, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec, True)
             ir += 1
         _copy(ZN, Z)
         n_alive = 0

@@ -8,6 +8,11 @@ reflected inertia and friction are held to first order across a step (see
 :class:`cadel.model.plant.NonlinearPlant`).  A single run is a batch of one; a batch of
 load variants runs in one call, in parallel over the cores, each row bit-identical to
 its single run.
+
+Long module: the two runs of the one sampled loop (:func:`simulate` with its record,
+:func:`simulate_metrics` with the metrics accumulated instead) share their argument
+preparation, options, result type and the chunking over cores; the continuous-controller
+option sits beside them because it returns the same result.
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ from numpy.typing import NDArray
 from cadel.errors import ConfigError
 from cadel.model.plant import DeviceModel, NonlinearPlant
 from cadel.sim._loop import MAX_LANES, N_RECORD, RECORD, run_chunk, run_continuous_chunk
+from cadel.sim._stream import N_ACC, N_SREF, finish, initial_acc, stream_inputs
+from cadel.sim.events import LOST_TRACKING_DEG, reachable_motor_angles
 from cadel.trajectory.plan import MotorReference, Trajectory
 from cadel.units import RAD_PER_TICK, RAD_S_PER_VELOCITY_UNIT
 
@@ -211,13 +218,83 @@ def simulate(
         raise ConfigError("simulate needs a coupled device plant (the motors on the forearm)")
     if opts.continuous_controller:
         return _simulate_continuous(controller, plant, trajectory, ref_model, opts, rows)
+    prep = _prepare(controller, plant, trajectory, ref_model, opts, rows, record=True)
+    args, mref, t_all, n_rec = prep
+    _run_chunks(run_chunk, rows, (*args, False, *_NO_STREAM))
+    record_every = opts.record_every
+    idx = np.arange(n_rec) * record_every
+    reference = mref if record_every == 1 else _take(mref, idx)
+    t_rec = np.asarray(t_all[idx], dtype=np.float64)
+    rec = args[-1]
+    return _result(controller, plant, trajectory, opts, t_rec, reference, controller.dt_s, rec)
+
+
+#: The stream arguments of a recorded run (none).
+_NO_STREAM = (np.zeros((1, N_SREF)), np.zeros((0, 3)), np.zeros(5), np.zeros((1, N_ACC)))
+
+
+def simulate_metrics(
+    controller: LinearController,
+    plant: NonlinearPlant,
+    trajectory: Trajectory,
+    *,
+    reference_model: DeviceModel | None = None,
+    options: SimOptions | None = None,
+    batch: int | None = None,
+) -> list[dict[str, Any]] | None:
+    """The metrics of every row of :func:`simulate`, accumulated in the loop (no record).
+
+    The same loop as :func:`simulate` with the same arguments, so the rows' states are
+    the same; the metrics (:data:`cadel.sim._stream.STREAM_METRICS`, the others NaN)
+    are taken sample by sample instead of from a record (:mod:`cadel.sim._stream`):
+    what a population study needs, at a fraction of the time and memory.
+
+    Returns
+    -------
+    list of dict or None
+        One metrics dict per row; None when the streamed metrics cannot follow this run
+        (the continuous-controller option, or two reversal windows that overlap): use
+        :func:`simulate` and :func:`cadel.sim.metrics.run_metrics`.
+    """
+    opts = SimOptions() if options is None else options
+    if opts.continuous_controller:
+        return None
+    rows = plant.batch_params if batch is None else int(batch)
+    if rows < 1:
+        raise ConfigError(f"batch must be >= 1, got {rows}")
+    ref_model = plant.model if reference_model is None else reference_model
+    if plant.n_states == 0 or not plant.coupled:
+        raise ConfigError("simulate needs a coupled device plant (the motors on the forearm)")
+    args, mref, t_all, _ = _prepare(controller, plant, trajectory, ref_model, opts, rows, False)
+    inputs = stream_inputs(t_all, mref.elbow.alpha, trajectory, plant.model.geometry)
+    if inputs is None:
+        return None
+    sref, wtab = inputs
+    th_lo, th_hi = reachable_motor_angles(plant.model.geometry)
+    sp = np.array([controller.dt_s, float(controller.u_max_v), th_lo, th_hi, LOST_TRACKING_DEG])
+    acc = initial_acc(rows)
+    _run_chunks(run_chunk, rows, (*args, True, sref, wtab, sp, acc))
+    return finish(acc, t_all, pretension_n=plant.model.pretension_n, geometry=plant.model.geometry)
+
+
+def _prepare(
+    controller: LinearController,
+    plant: NonlinearPlant,
+    trajectory: Trajectory,
+    ref_model: DeviceModel,
+    opts: SimOptions,
+    rows: int,
+    record: bool,
+) -> tuple[tuple, MotorReference, FloatArray, int]:
+    """The arguments of :func:`cadel.sim._loop.run_chunk` up to its record (``rec``, of
+    no sample without ``record``), the reference, the sample times and the records."""
     dt = controller.dt_s
     # the scenario's substeps, each in as many equal steps as the dry friction's zone needs
     substeps = opts.plant_substeps * plant.friction_substeps(dt / opts.plant_substeps)
     record_every = opts.record_every
     duration = trajectory.duration_s + opts.extra_time_s
     n_steps = int(round(duration / dt)) + 1
-    t_all = np.arange(n_steps) * dt
+    t_all: FloatArray = np.arange(n_steps, dtype=np.float64) * dt
     mref = trajectory.motor_reference(ref_model, t_all)
     ref = np.ascontiguousarray(
         np.stack(
@@ -240,7 +317,7 @@ def simulate(
     enc_offset = rng.uniform(-0.5, 0.5, rows) * tick if tick > 0 else np.zeros(rows)
     vel_unit = RAD_S_PER_VELOCITY_UNIT if opts.velocity_quantisation else 0.0
     delay = int(round(opts.measurement_delay_s / dt))
-    n_rec = (n_steps - 1) // record_every + 1
+    n_rec = (n_steps - 1) // record_every + 1 if record else 0
     rec = np.full((rows, n_rec, N_RECORD), np.nan)
     h = dt / substeps
     c0, var, cvar, s_mid, s_half, geo, mot, lay, load = plant.kernel_args(h)
@@ -274,11 +351,7 @@ def simulate(
         record_every,
         rec,
     )
-    _run_chunks(run_chunk, rows, args)
-    idx = np.arange(n_rec) * record_every
-    reference = mref if record_every == 1 else _take(mref, idx)
-    t_rec = np.asarray(t_all[idx], dtype=np.float64)
-    return _result(controller, plant, trajectory, opts, t_rec, reference, dt, rec)
+    return args, mref, t_all, n_rec
 
 
 def _simulate_continuous(
@@ -393,7 +466,7 @@ def _run_chunks(kernel: Any, rows: int, args: tuple) -> None:
     threads run the chunks concurrently; each chunk writes only its own rows of the
     record, and a row's result does not depend on its chunk.
     """
-    workers = max(1, min(rows, os.cpu_count() or 1))
+    workers = max(1, min(rows, engine_threads()))
     size = min(MAX_LANES, -(-rows // workers))
     chunks = [(lo, min(rows, lo + size)) for lo in range(0, rows, size)]
     if len(chunks) == 1:
@@ -402,6 +475,22 @@ def _run_chunks(kernel: Any, rows: int, args: tuple) -> None:
     with ThreadPoolExecutor(max_workers=min(workers, len(chunks))) as pool:
         for f in [pool.submit(kernel, lo, hi, *args) for lo, hi in chunks]:
             f.result()
+
+
+def engine_threads() -> int:
+    """Threads of a batched run: the cores, or ``CADEL_ENGINE_THREADS`` when set (a Dask
+    worker with one thread per process sets it to 1, so that its processes do not
+    oversubscribe the cores)."""
+    env = os.environ.get("CADEL_ENGINE_THREADS", "").strip()
+    if env:
+        try:
+            n = int(env)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise ConfigError(f"CADEL_ENGINE_THREADS must be an integer >= 1, got {env!r}")
+        return n
+    return os.cpu_count() or 1
 
 
 def _take(ref: MotorReference, idx: NDArray[np.int64]) -> MotorReference:

@@ -22,6 +22,15 @@ A row counts as
   ``partial``) and the patient's sampled loop is stable;
 * ``ok_unsaturated``: the command never reached the supply (``saturated_fraction`` 0);
 * ``ok_tension``: no cable went below the pretension (``slack`` false).
+
+The work is cut into :class:`ChunkTask` objects (a group's patients, one setting, every
+controller), run by an executor (:mod:`cadel.sim.executors`): in this process by
+default, or on Dask workers; the results come back in patient order either way, and
+they are the same bit for bit (the same chunks, the same compiled loop).
+
+Long module: the study's one pipeline -- its chunk tasks, their runner, the row
+layout, the summary's percentiles and the worst patients -- which all read the same
+rows; the figures and files are in :mod:`cadel.report.study`.
 """
 
 from __future__ import annotations
@@ -42,7 +51,11 @@ from cadel.sim.population import Patient, Population, build_population
 __all__ = [
     "SETTINGS",
     "SUMMARY_METRICS",
+    "ChunkTask",
     "StudyResult",
+    "check_percentile",
+    "percentile_key",
+    "run_chunk_task",
     "run_study",
     "summarise",
     "worst_patients",
@@ -67,9 +80,14 @@ SUMMARY_METRICS: tuple[str, ...] = (
 )
 _SMALLER_IS_WORSE = frozenset({"min_tension_n", "gain_margin_db", "phase_margin_deg"})
 
-#: Rows of one engine call at most: 128 rows of a 50 s cycle at 1 kHz record about
-#: 0.6 GB; the metrics of a chunk are taken before the next one runs.
-DEFAULT_CHUNK_ROWS = 128
+#: Patients of one chunk at most (one engine call per controller; the metrics are
+#: accumulated in the loop, so a chunk keeps no record).  Large enough that the
+#: engine's loops over rows run long, small enough that a 10 000-patient study has
+#: tens of chunks to spread over Dask workers.
+DEFAULT_CHUNK_ROWS = 256
+
+#: The summary's default percentile on the worse side of each metric.
+DEFAULT_PERCENTILE = 95.0
 
 
 @dataclass(frozen=True)
@@ -98,6 +116,12 @@ class StudyResult:
         Cycle simulations run (patients x controllers x settings, plus the nominal rows).
     wall_time_s : float
         Time of the simulations and analyses [s].
+    percentile : float
+        The summary's percentile on the worse side (:func:`summarise`).
+    executor : str
+        What ran the chunks (local threads, or the Dask cluster).
+    chunks : int
+        Chunk tasks run.
     """
 
     scenario: Scenario
@@ -108,6 +132,9 @@ class StudyResult:
     nominal: list[dict[str, Any]]
     n_simulations: int
     wall_time_s: float
+    percentile: float = 95.0
+    executor: str = "local"
+    chunks: int = 0
 
 
 def _setting_scenario(scenario: Scenario, setting: str) -> Scenario:
@@ -157,6 +184,70 @@ def _flags(m: dict[str, Any]) -> dict[str, bool]:
     }
 
 
+@dataclass(frozen=True)
+class ChunkTask:
+    """One chunk of a study: some patients of one group (one cable geometry) under one
+    imperfection setting, and every controller; what a Dask worker receives.
+
+    Everything in it is plain data (the designs, models, loads and the motion), so it
+    pickles in a few kilobytes and :func:`run_chunk_task` gives the same numbers in any
+    process.
+    """
+
+    index: int
+    setting: str
+    rows: tuple[int, ...]
+    model: DeviceModel
+    loads: tuple[Any, ...]
+    designs: tuple[tuple[str, Any], ...]
+    trajectory: Any
+    reference_model: DeviceModel
+    options: Any
+    delay: int
+    with_margins: bool
+
+
+def run_chunk_task(task: ChunkTask) -> dict[str, list[dict[str, Any]]]:
+    """The metrics and linear figures of every patient of ``task`` for every controller.
+
+    One plant for the chunk (its discretisation is shared by every controller of the
+    same period); per controller one batched run whose metrics are accumulated in the
+    loop (:func:`cadel.sim.engine.simulate_metrics`), or taken from the record when the
+    streamed metrics cannot follow the run.
+
+    Returns
+    -------
+    dict of str to list of dict
+        Per controller name, one dict per patient of the chunk (in ``task.rows`` order).
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):  # see cadel's docstring
+        return _run_chunk_task(task)
+
+
+def _run_chunk_task(task: ChunkTask) -> dict[str, list[dict[str, Any]]]:
+    from cadel.sim.engine import simulate, simulate_metrics
+    from cadel.sim.metrics import run_metrics
+
+    plant = NonlinearPlant(task.model, loads=list(task.loads))
+    out: dict[str, list[dict[str, Any]]] = {}
+    for name, design in task.designs:
+        kw = {"reference_model": task.reference_model, "options": task.options}
+        ms = simulate_metrics(design.controller, plant, task.trajectory, **kw)
+        if ms is None:
+            res = simulate(design.controller, plant, task.trajectory, **kw)
+            ms = [run_metrics(res, j) for j in range(len(task.rows))]
+        out[name] = ms
+    for j, ld in enumerate(task.loads):
+        lin = replace(task.model, load=ld).linearise()
+        for name, design in task.designs:
+            out[name][j] = out[name][j] | _linear_figures(
+                design, lin, task.delay, task.with_margins
+            )
+    return out
+
+
 def run_study(
     scenario: Scenario,
     *,
@@ -165,6 +256,8 @@ def run_study(
     settings: Sequence[str] = ("real",),
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     with_margins: bool = False,
+    percentile: float = DEFAULT_PERCENTILE,
+    executor: Any = None,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> StudyResult:
     """Simulate every (or the named) controller on every valid patient.
@@ -181,14 +274,22 @@ def run_study(
     settings : sequence of str
         Imperfection settings, each of :data:`SETTINGS`.
     chunk_rows : int
-        Most patients per engine call (>= 1).
+        Most patients per chunk (>= 1): one batched engine call per controller, and the
+        unit a Dask worker receives.
     with_margins : bool
         Also the gain and phase margins of each patient's sampled loop (about 30 ms a
         loop: a minute for 300 patients and 10 controllers; NaN without).  The spectral
         radius is always computed.
+    percentile : float
+        The summary's percentile on the worse side of each metric, in (0, 100): 95 gives
+        the 95th percentile of an error and the 5th of a margin (``*_p95`` keys).
+    executor : optional
+        Runs the chunks: :class:`cadel.sim.executors.LocalExecutor` (default, in this
+        process, its engine threads over the cores) or a
+        :class:`~cadel.sim.executors.DaskExecutor`.  The results are the same, bit for
+        bit, in patient order.
     progress : callable, optional
-        ``progress(what, done, total)`` after each chunk (``what`` names the setting and
-        the controller).
+        ``progress(what, done, total)`` after each chunk (``what`` says chunks).
 
     Returns
     -------
@@ -197,17 +298,19 @@ def run_study(
     Raises
     ------
     ConfigError
-        An unknown setting or controller name, ``chunk_rows < 1``, or a population with
-        no valid patient.
+        An unknown setting or controller name, ``chunk_rows < 1``, a percentile outside
+        (0, 100), or a population with no valid patient.
     """
     from cadel.control.analysis import measurement_delay_samples
     from cadel.control.factory import design_all
     from cadel.sim.engine import SimOptions, simulate
+    from cadel.sim.executors import LocalExecutor
     from cadel.sim.metrics import run_metrics
     from cadel.trajectory.plan import plan_trajectory
 
-    if int(chunk_rows) < 1:
+    if isinstance(chunk_rows, bool) or not isinstance(chunk_rows, int) or chunk_rows < 1:
         raise ConfigError(f"chunk_rows must be >= 1, got {chunk_rows!r}")
+    check_percentile(percentile)
     if scenario.simulation.plant_overrides:
         raise ConfigError(
             "simulation.plant_overrides must be empty for a population study, got "
@@ -228,12 +331,10 @@ def run_study(
         )
     t0 = time.perf_counter()
     designs = design_all(scenario, nominal, names)
+    named = tuple((d.name, d) for d in designs)
     groups = pop.groups()
-    total = len(settings) * len(designs) * len(pop.patients)
-    done = 0
-    rows: list[dict[str, Any]] = []
+    tasks: list[ChunkTask] = []
     nominal_rows: list[dict[str, Any]] = []
-    n_sim = 0
     for setting in settings:
         sc = scen[setting]
         opts = SimOptions.from_scenario(sc)
@@ -241,49 +342,51 @@ def run_study(
         delay = measurement_delay_samples(sc.simulation.measurement_delay_s, dt)
         # the device under this setting (its friction off for "ideal")
         base_model = DeviceModel.from_scenario(sc)
-        # one plant per chunk of a group, made once: its discretisation is cached for
-        # every controller of the same period
-        chunks = []
+        base_plant = NonlinearPlant(base_model)
+        base_lin = base_model.linearise()
+        for d in designs:
+            res = simulate(d.controller, base_plant, traj, reference_model=nominal, options=opts)
+            nrow = {"setting": setting, "controller": d.name, **run_metrics(res)}
+            nrow |= _linear_figures(d, base_lin, delay, with_margins)
+            nominal_rows.append(nrow | _flags(nrow))
         for g in groups:
             gmodel = _with_friction(g.model, base_model)
-            for lo in range(0, len(g.rows), int(chunk_rows)):
-                part = slice(lo, lo + int(chunk_rows))
-                chunks.append((g.rows[part], NonlinearPlant(gmodel, loads=list(g.loads[part]))))
-        sims: dict[str, list[dict[str, Any]]] = {}
+            for lo in range(0, len(g.rows), chunk_rows):
+                part = slice(lo, lo + chunk_rows)
+                tasks.append(
+                    ChunkTask(
+                        index=len(tasks),
+                        setting=setting,
+                        rows=tuple(g.rows[part]),
+                        model=gmodel,
+                        loads=tuple(g.loads[part]),
+                        designs=named,
+                        trajectory=traj,
+                        reference_model=nominal,
+                        options=opts,
+                        delay=delay,
+                        with_margins=with_margins,
+                    )
+                )
+    ex = LocalExecutor() if executor is None else executor
+
+    def tick(done: int, total: int) -> None:
+        if progress:
+            progress("chunks", done, total)
+
+    results = ex.map(run_chunk_task, tasks, progress=tick)
+    n_sim = len(nominal_rows) + sum(len(t.rows) for t in tasks) * len(designs)
+    # per (setting, controller), the patients in their order
+    per: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for task, result in zip(tasks, results, strict=True):
+        for name, ms in result.items():
+            slot = per.setdefault((task.setting, name), [{}] * len(pop.patients))
+            for row, m in zip(task.rows, ms, strict=True):
+                slot[row] = m
+    rows: list[dict[str, Any]] = []
+    for setting in settings:
         for d in designs:
-            res = simulate(
-                d.controller,
-                NonlinearPlant(base_model),
-                traj,
-                reference_model=nominal,
-                options=opts,
-            )
-            nominal_rows.append({"setting": setting, "controller": d.name, **run_metrics(res)})
-            n_sim += 1
-            per_patient: list[dict[str, Any]] = [{}] * len(pop.patients)
-            for rows_of, plant in chunks:
-                res = simulate(d.controller, plant, traj, reference_model=nominal, options=opts)
-                n_sim += len(rows_of)
-                for j, row in enumerate(rows_of):
-                    per_patient[row] = run_metrics(res, j)
-                done += len(rows_of)
-                if progress:
-                    progress(f"{setting} {d.name}", done, total)
-            sims[d.name] = per_patient
-        # the linear figures patient by patient (each plant discretised once for every
-        # controller), then the rows in controller, patient order
-        figures: dict[str, list[dict[str, Any]]] = {d.name: [] for d in designs}
-        for g_model in _patient_models(pop, base_model):
-            lin = g_model.linearise()
-            for d in designs:
-                figures[d.name].append(_linear_figures(d, lin, delay, with_margins))
-        for nrow in nominal_rows[-len(designs) :]:
-            d = next(x for x in designs if x.name == nrow["controller"])
-            nrow |= _linear_figures(d, base_model.linearise(), delay, with_margins)
-            nrow |= _flags(nrow)
-        for d in designs:
-            for p, m, f in zip(pop.patients, sims[d.name], figures[d.name], strict=True):
-                m = m | f
+            for p, m in zip(pop.patients, per[(setting, d.name)], strict=True):
                 rows.append(
                     {"setting": setting, "controller": d.name, **p.as_dict(), **m, **_flags(m)}
                 )
@@ -296,7 +399,29 @@ def run_study(
         nominal=nominal_rows,
         n_simulations=n_sim,
         wall_time_s=time.perf_counter() - t0,
+        percentile=float(percentile),
+        executor=str(getattr(ex, "description", "local")),
+        chunks=len(tasks),
     )
+
+
+def check_percentile(percentile: Any, field: str = "percentile") -> float:
+    """``percentile`` as a float in (0, 100), or one clear :class:`ConfigError`."""
+    try:
+        p = float(percentile)
+    except (TypeError, ValueError):
+        p = math.nan
+    if isinstance(percentile, bool) or not (0.0 < p < 100.0):
+        raise ConfigError(
+            f"{field} must be a number strictly between 0 and 100 (95 for the 95th "
+            f"percentile), got {percentile!r}"
+        )
+    return p
+
+
+def percentile_key(percentile: float) -> str:
+    """The summary's key suffix of a percentile: ``p95``, ``p99.5``."""
+    return f"p{float(percentile):g}"
 
 
 def _with_friction(group_model: DeviceModel, setting_model: DeviceModel) -> DeviceModel:
@@ -317,13 +442,17 @@ def _finite(values: Sequence[Any]) -> np.ndarray:
 
 
 def summarise(result: StudyResult) -> list[dict[str, Any]]:
-    """Per (setting, controller): median, p95 and worst of each :data:`SUMMARY_METRICS`,
-    and the fractions of patients with ``ok_stable``, ``ok_unsaturated``, ``ok_tension``.
+    """Per (setting, controller): median, percentile and worst of each
+    :data:`SUMMARY_METRICS`, and the fractions of patients with ``ok_stable``,
+    ``ok_unsaturated``, ``ok_tension``.
 
-    "p95" and "worst" are on the worse side of each metric (the 5th percentile and the
-    minimum for the minimum tension and the margins).  A metric with no finite value
+    The percentile is ``result.percentile`` (keys ``*_p95`` for 95, see
+    :func:`percentile_key`).  It and "worst" are on the worse side of each metric (for
+    95: the 5th percentile and the minimum for the minimum tension and the margins).  A metric with no finite value
     (e.g. a margin of a loop with no crossover) is NaN.
     """
+    q = check_percentile(result.percentile)
+    pk = percentile_key(q)
     out = []
     for setting in result.settings:
         for name in result.controllers:
@@ -333,12 +462,12 @@ def summarise(result: StudyResult) -> list[dict[str, Any]]:
                 v = _finite([r.get(key) for r in sel])
                 low = key in _SMALLER_IS_WORSE
                 if v.size == 0:
-                    med = p95 = worst = math.nan
+                    med = pq = worst = math.nan
                 else:
                     med = float(np.median(v))
-                    p95 = float(np.percentile(v, 5 if low else 95))
+                    pq = float(np.percentile(v, 100.0 - q if low else q))
                     worst = float(v.min() if low else v.max())
-                s[f"{key}_median"], s[f"{key}_p95"], s[f"{key}_worst"] = med, p95, worst
+                s[f"{key}_median"], s[f"{key}_{pk}"], s[f"{key}_worst"] = med, pq, worst
             for flag in ("ok_stable", "ok_unsaturated", "ok_tension"):
                 s[f"fraction_{flag[3:]}"] = (
                     float(np.mean([bool(r[flag]) for r in sel])) if sel else math.nan

@@ -1,0 +1,270 @@
+"""Executors: the same results, in item order, here and on a Dask LocalCluster.
+
+One LocalCluster of two worker processes serves the whole module (starting one costs
+seconds).  The functions mapped are the standard library's (``sum`` over a ``range``,
+``math.sqrt``, ``operator.truediv``), importable by the worker processes, and every
+result is checked against an independent reference: the closed form of an arithmetic
+series, ``sum(range(a, b)) = (a + b - 1) (b - a) / 2``, or the function called here.
+
+No time is asserted: durations only shape the runs (a long first chunk finishes last),
+and the 120 s limits are safety nets against a hang.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import operator
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+
+from cadel.errors import ConfigError
+from cadel.sim.executors import DaskExecutor, LocalExecutor, open_executor
+
+#: The longest a step may take before the test counts it as hung [s].
+SAFETY_NET_S = 120.0
+
+# one xdist worker runs every test of this module, so that one LocalCluster serves them
+# (the mark is xdist's: unknown, and harmless, when the tests run with -p no:xdist)
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore", pytest.PytestUnknownMarkWarning)
+    pytestmark = pytest.mark.xdist_group("dask")
+
+
+def series_sum(span: range) -> int:
+    """Closed form of ``sum(span)`` for a unit-step range (Gauss)."""
+    return (span.start + span.stop - 1) * (span.stop - span.start) // 2
+
+
+@functools.cache
+def range_length_for(duration_s: float) -> int:
+    """Length of a range whose ``sum`` takes about ``duration_s`` here, now."""
+    length = 1_000_000
+    start = time.perf_counter()
+    sum(range(length))
+    elapsed = max(time.perf_counter() - start, 1e-4)
+    return max(10_000, int(length * duration_s / elapsed))
+
+
+def within(seconds: float, call: Callable[[], Any]) -> Any:
+    """``call()``, failing the test if it has not returned after ``seconds``."""
+    outcome: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            outcome["value"] = call()
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the test thread below
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(seconds)
+    if thread.is_alive():
+        pytest.fail(f"still running after {seconds:g} s")
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[tuple[DaskExecutor, list[str]]]:
+    pytest.importorskip("distributed")
+    heard: list[str] = []
+    executor = DaskExecutor(local_workers=2, connect_timeout_s=SAFETY_NET_S, on_event=heard.append)
+    yield executor, heard
+    executor.close()
+
+
+@pytest.fixture
+def dask_executor(cluster: tuple[DaskExecutor, list[str]]) -> DaskExecutor:
+    """The module's executor with both workers up (a killed one is restarted by its nanny)."""
+    executor, _heard = cluster
+    executor.client.wait_for_workers(2, timeout=SAFETY_NET_S)
+    return executor
+
+
+# --- the same results, in order -------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["local", "dask"])
+def test_results_come_back_in_item_order(kind: str, request: pytest.FixtureRequest) -> None:
+    executor = LocalExecutor() if kind == "local" else request.getfixturevalue("dask_executor")
+    # the first chunk is long, the others short: on two workers it finishes last
+    spans = [range(range_length_for(0.3))] + [range(i, 1000 * i) for i in range(1, 40)]
+    seen: list[tuple[int, int]] = []
+
+    results = executor.map(sum, spans, progress=lambda done, total: seen.append((done, total)))
+
+    assert results == [series_sum(span) for span in spans]
+    assert seen == [(done, 40) for done in range(1, 41)]
+
+
+@pytest.mark.parametrize("kind", ["local", "dask"])
+def test_stdlib_function_over_40_items(kind: str, request: pytest.FixtureRequest) -> None:
+    executor = LocalExecutor() if kind == "local" else request.getfixturevalue("dask_executor")
+    items = [float(i) for i in range(40)]
+    seen: list[int] = []
+    assert executor.map(math.sqrt, items, progress=lambda done, total: seen.append(done)) == [
+        math.sqrt(x) for x in items
+    ]
+    assert seen[-1] == 40
+    assert executor.map(math.sqrt, []) == []
+
+
+def test_descriptions_and_worker_counts(dask_executor: DaskExecutor) -> None:
+    local = open_executor()
+    assert isinstance(local, LocalExecutor)
+    assert local.description == f"local threads ({os.cpu_count()} cores)"
+    assert local.workers == 1
+    assert dask_executor.description == "dask LocalCluster, 2 workers"
+    assert dask_executor.workers == 2
+
+
+def test_worker_processes_cap_the_engine_threads(dask_executor: DaskExecutor) -> None:
+    # two workers of one thread each: the cores left to each running chunk
+    expected = os.environ.get("CADEL_ENGINE_THREADS") or str(max(1, (os.cpu_count() or 1) // 2))
+    seen = dask_executor.client.run(os.getenv, "CADEL_ENGINE_THREADS")
+    assert len(seen) == 2
+    assert set(seen.values()) == {expected}
+
+
+# --- lost workers ---------------------------------------------------------------------
+
+
+def test_a_worker_killed_mid_map_loses_no_result(
+    dask_executor: DaskExecutor, cluster: tuple[DaskExecutor, list[str]]
+) -> None:
+    _executor, heard = cluster
+    client = dask_executor.client
+    pids = client.run(os.getpid)
+    assert len(pids) == 2
+    spans = [range(i, i + range_length_for(0.3)) for i in range(20)]
+    killed: list[str] = []
+    events_before = len(dask_executor.events)
+
+    def kill_a_busy_worker(done: int, total: int) -> None:
+        if killed:
+            return
+        busy = [worker for worker, keys in client.processing().items() if keys and worker in pids]
+        victim = busy[0] if busy else next(iter(pids))
+        os.kill(pids[victim], signal.SIGKILL)
+        killed.append(victim)
+
+    results = within(
+        SAFETY_NET_S, lambda: dask_executor.map(sum, spans, progress=kill_a_busy_worker)
+    )
+
+    assert results == [series_sum(span) for span in spans]
+    new_events = dask_executor.events[events_before:]
+    assert len(new_events) == 1, new_events
+    assert new_events[0].startswith(f"worker {killed[0]} lost; chunk")
+    assert new_events[0].endswith("rescheduled")
+    assert "\n" not in new_events[0]
+    assert heard[-1] == new_events[0]
+
+
+def test_a_chunk_that_kills_every_worker_is_given_up(dask_executor: DaskExecutor) -> None:
+    # os._exit ends the worker process that runs it: the scheduler reschedules the chunk
+    # until allowed-failures (3 by default) is exceeded, then reports KilledWorker
+    events_before = len(dask_executor.events)
+    with pytest.raises(ConfigError) as info:
+        within(SAFETY_NET_S, lambda: dask_executor.map(os._exit, [3]))
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith("chunk 0 (of 0..0) failed: the workers running it died 4 times")
+    assert "allowed-failures = 3" in message
+    new_events = dask_executor.events[events_before:]
+    assert len(new_events) == 4
+    assert all(" lost; chunk 0 rescheduled" in event for event in new_events[:3])
+    assert new_events[3].endswith(" lost; chunk 0 given up")
+
+
+# --- errors ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["local", "dask"])
+def test_a_failing_chunk_is_named_in_one_line(kind: str, request: pytest.FixtureRequest) -> None:
+    executor = LocalExecutor() if kind == "local" else request.getfixturevalue("dask_executor")
+    with pytest.raises(ConfigError) as info:
+        executor.map(functools.partial(operator.truediv, 1.0), [1.0, 2.0, 0.0, 4.0])
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith("chunk 2 (of 0..3) failed: ZeroDivisionError: float division by zero")
+    assert isinstance(info.value.__cause__, ZeroDivisionError)
+    if kind == "dask":
+        assert message.endswith("(after 2 retries)")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "names"),
+    [
+        ({"scheduler": "tcp://127.0.0.1:8786", "local_workers": 2}, "got both"),
+        ({"local_workers": 0}, "local_workers must be an integer >= 1, got 0"),
+        ({"local_workers": 2.5}, "local_workers must be an integer >= 1, got 2.5"),
+        ({"local_workers": 2, "threads_per_worker": 0}, "threads_per_worker must be"),
+        ({"local_workers": 2, "retries": -1}, "retries must be an integer >= 0, got -1"),
+        ({"scheduler": "x", "connect_timeout_s": 0}, "connect_timeout_s must be"),
+        ({"scheduler": "bogus://host:8786"}, "got 'bogus://host:8786' (unknown scheme 'bogus')"),
+        ({"scheduler": "localhost"}, "got 'localhost' (missing port number"),
+        ({"scheduler": "tcp://:8786"}, "got 'tcp://:8786' (needs a host and a port"),
+        ({"scheduler": "tcp://host:99999"}, "got 'tcp://host:99999' (needs a host and a port"),
+        ({"scheduler": ""}, "must be a dask scheduler address like tcp://HOST:8786"),
+    ],
+)
+def test_bad_arguments_are_one_line_errors(kwargs: dict[str, Any], names: str) -> None:
+    pytest.importorskip("distributed")
+    with pytest.raises(ConfigError) as info:
+        open_executor(**kwargs)
+    assert "\n" not in str(info.value)
+    assert names in str(info.value)
+
+
+def test_an_unreachable_scheduler_is_one_line_and_leaves_nothing_behind() -> None:
+    psutil = pytest.importorskip("psutil")
+    pytest.importorskip("distributed")
+    children_before = {child.pid for child in psutil.Process().children(recursive=True)}
+    threads_before = set(threading.enumerate())
+
+    with pytest.raises(ConfigError) as info:
+        DaskExecutor(scheduler="tcp://127.0.0.1:1", connect_timeout_s=2)
+
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith(
+        "scheduler tcp://127.0.0.1:1: no Dask scheduler answered within 2 s ("
+    )
+    children_after = {child.pid for child in psutil.Process().children(recursive=True)}
+    assert children_after <= children_before
+    # a distributed.Client that fails to connect would leave its "IO loop" thread running
+    new_threads = [t.name for t in set(threading.enumerate()) - threads_before if t.is_alive()]
+    assert not [name for name in new_threads if "IO loop" in name], new_threads
+
+
+def test_without_dask_the_error_says_how_to_install_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # `import distributed` now fails
+    with pytest.raises(ConfigError) as info:
+        open_executor(local_workers=2)
+    assert str(info.value) == (
+        "--dask-local/--scheduler need the dask extra: pip install 'cadel[dask]'"
+    )
+    assert isinstance(open_executor(), LocalExecutor)  # the default needs no dask
+
+
+def test_importing_the_module_does_not_import_dask() -> None:
+    code = (
+        "import sys, cadel.sim.executors\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
+    )
+    assert out.stdout.strip() == "[]"
