@@ -69,7 +69,7 @@ def test_the_bench_text_replaces_the_comments_of_the_values_it_changes():
         while default_lines[i].startswith("#"):
             i += 1
         assert default_lines[i].split("=")[0].strip() in leaves, ln
-    assert 5 <= len(missing) <= 15
+    assert 5 <= len(missing) <= 21
     assert any("The homing calibration written by `cadel calibrate`" in ln for ln in bench_lines)
 
 

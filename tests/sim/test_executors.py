@@ -240,7 +240,7 @@ def test_an_unreachable_scheduler_is_one_line_and_leaves_nothing_behind() -> Non
     message = str(info.value)
     assert "\n" not in message
     assert message.startswith(
-        "scheduler tcp://127.0.0.1:1: no Dask scheduler answered within 2 s ("
+        "scheduler tcp://127.0.0.1:1: nothing listens there (connection refused)"
     )
     children_after = {child.pid for child in psutil.Process().children(recursive=True)}
     assert children_after <= children_before
@@ -268,3 +268,23 @@ def test_importing_the_module_does_not_import_dask() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
     )
     assert out.stdout.strip() == "[]"
+
+
+def test_a_port_that_accepts_but_is_no_scheduler_times_out_in_one_line() -> None:
+    # distributed's connect timeout does not bound its handshake: a listening socket
+    # that never answers must still give up after connect_timeout_s
+    import socket
+
+    pytest.importorskip("distributed")
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(4)
+        port = server.getsockname()[1]
+        with pytest.raises(ConfigError) as info:
+            DaskExecutor(scheduler=f"tcp://127.0.0.1:{port}", connect_timeout_s=2)
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith(
+        f"scheduler tcp://127.0.0.1:{port}: no Dask scheduler answered within 2 s "
+        "(OSError: the port accepted but sent nothing in 2 s)"
+    )

@@ -18,6 +18,7 @@ from cadel.cli.common import (
     out_option,
     scenario_options,
 )
+from cadel.errors import ConfigError
 from cadel.io import atomic_directory
 
 #: Terminal widths below which :func:`metrics_table` drops the padding in its cells.
@@ -125,6 +126,15 @@ def metrics_table(rows: list[dict], title: str, width: int | None = None) -> Tab
     help="Ideal sensors and shaft: no encoder or speed quantisation, no measurement delay, "
     "no dry friction (the default scenario has the real device's).",
 )
+@click.option(
+    "--population",
+    "rank_n",
+    type=int,
+    default=None,
+    metavar="N",
+    help="Also rank the controllers by their 95th-percentile patient over the first N "
+    "patients of [population] (default population.rank_n; 0: the nominal patient only).",
+)
 def simulate(
     scenario: Path | None,
     overrides: tuple[str, ...],
@@ -132,6 +142,7 @@ def simulate(
     out_dir: Path,
     formats: str,
     ideal: bool,
+    rank_n: int | None,
 ) -> None:
     """Design SCENARIO's controllers, simulate the therapy cycle on the nonlinear device, report.
 
@@ -144,6 +155,12 @@ def simulate(
     steps, speed steps, measurement delay and dry friction (the scenario's
     [simulation] and [device.friction]); --ideal turns them off, and the table and the
     report say which were on.
+
+    The controllers are designed for the scenario's patient, but a therapist treats
+    others: each controller also runs on the first population.rank_n patients of the
+    scenario's [population] (--population N), and the ranking over them, each
+    controller at its 95th-percentile patient, is printed and written
+    (population.json, and a section of report.html) beside the nominal patient's.
 
     \b
     Example:
@@ -165,6 +182,16 @@ def simulate(
     if ideal:
         sc = ideal_scenario(sc)
     chosen = chosen_names(names)
+    n_pop = sc.model.population.rank_n if rank_n is None else rank_n
+    if n_pop < 0:
+        raise ConfigError(f"--population must be >= 0 (0: the nominal patient only), got {n_pop}")
+    pop_note = None
+    if n_pop and sc.simulation.plant_overrides:
+        pop_note = (
+            "population ranking skipped: simulation.plant_overrides simulate one given plant "
+            "(run cadel study for a population)"
+        )
+        n_pop = 0
     from cadel.cli.warmup import announce_compiling, warm_in_background
 
     announce_compiling(["simulate"], console.print)
@@ -186,8 +213,15 @@ def simulate(
             prog.update(task, advance=1, description=f"simulating {name}")
 
         traj, outcomes = run_scenario(sc, chosen, progress=tick)
+        population = None
+        if n_pop:
+            prog.update(task, description=f"simulating {n_pop} patients of [population]")
+            population = _population_ranking(sc, chosen, n_pop, metrics_rows(outcomes))
         prog.update(task, description="writing the report")
-        atomic_directory(out_dir, lambda tmp: write_report(tmp, sc, traj, outcomes, chosen_formats))
+        atomic_directory(
+            out_dir,
+            lambda tmp: write_report(tmp, sc, traj, outcomes, chosen_formats, population),
+        )
         prog.update(task, advance=1)
     rows = metrics_rows(outcomes)
     title = f"simulated {traj.duration_s:g} s cycle of {sc.source}"
@@ -204,9 +238,100 @@ def simulate(
     from cadel.report.html import RANKING_CRITERION, ranking, ranking_limits
 
     best = ranking(rows, limits=ranking_limits(sc))
+    if population is not None:
+        console.print(_population_table(population, rows, console.width))
     if best:
-        console.print(f"best (tracking and smoothness, Pareto): [bold]{best[0]['controller']}[/]")
+        where = " on the nominal patient" if population is not None else ""
+        console.print(
+            f"best{where} (tracking and smoothness, Pareto): [bold]{best[0]['controller']}[/]"
+        )
+    if population is not None:
+        console.print(_population_verdict(population), highlight=False)
+    if pop_note:
+        console.print(pop_note, markup=False, highlight=False)
+    if best or population is not None:
         console.print(
             f"ranking: {RANKING_CRITERION}", markup=False, highlight=False, soft_wrap=True
         )
     console.print(f"report written to {out_dir}/report.html")
+
+
+def _population_ranking(sc, chosen, n: int, nominal_rows: list[dict]) -> dict:
+    """The ranking over the first ``n`` patients of ``sc``'s population (``population.json``)."""
+    from cadel.report.html import ranking, ranking_limits
+    from cadel.report.ranking import population_rows
+    from cadel.sim.imperfections import imperfections
+    from cadel.sim.population import sample_population
+    from cadel.sim.population_study import percentile_key, run_study, summarise
+
+    pop = sample_population(sc, n=n)
+    if not pop.patients:
+        raise ConfigError(
+            f"--population {n}: every patient drawn was refused (the first: "
+            f"{pop.refused[0].reason}); set population.rank_n = 0 to rank on the nominal "
+            "patient only"
+        )
+    result = run_study(sc, population=pop, names=chosen)
+    pk = percentile_key(result.percentile)
+    prows = population_rows(summarise(result), pk)
+    limits = ranking_limits(sc)
+    nominal_best = ranking(nominal_rows, limits=limits)
+    return {
+        "patients": len(pop.patients),
+        "drawn": pop.drawn,
+        "refused": [{"index": r.patient.index, "reason": r.reason} for r in pop.refused],
+        "seed": pop.seed,
+        "percentile": result.percentile,
+        "percentile_key": pk,
+        "imperfections": imperfections(sc).line(),
+        "rows": prows,
+        "ranking": [r["controller"] for r in ranking(prows, limits=limits)],
+        "nominal_best": nominal_best[0]["controller"] if nominal_best else None,
+        "n_simulations": result.n_simulations,
+        "wall_time_s": result.wall_time_s,
+    }
+
+
+def _population_table(pop: dict, rows: list[dict], width: int) -> Table:
+    pk = pop["percentile_key"]
+    nominal = {r["controller"]: r for r in rows}
+    table = Table(
+        title=f"over {pop['patients']} patients of \\[population] (each controller at its "
+        f"{pk} patient; {pop['n_simulations']} runs in {pop['wall_time_s']:.1f} s)",
+        width=min(width, 140),
+    )
+    table.add_column("controller")
+    for col in (
+        f"peak err elbow\n{pk} [deg]",
+        "worst [deg]",
+        "nominal\npatient [deg]",
+        f"RMS jerk >1 s\n{pk} [deg/s³]",
+        "stable",
+        "tension ok",
+    ):
+        table.add_column(escape(col), justify="right")
+    order = {name: i for i, name in enumerate(pop["ranking"])}
+    for r in sorted(pop["rows"], key=lambda r: order.get(r["controller"], len(order))):
+        table.add_row(
+            escape(r["controller"]),
+            number_text(r["peak_error_elbow_deg"]),
+            number_text(r["peak_error_elbow_deg_worst"]),
+            number_text(nominal.get(r["controller"], {}).get("peak_error_elbow_deg")),
+            number_text(r["rms_jerk_after_1s_elbow_deg_s3"]),
+            f"{100 * r['fraction_stable']:.0f} %",
+            f"{100 * r['fraction_tension']:.0f} %",
+        )
+    return table
+
+
+def _population_verdict(pop: dict) -> str:
+    n, pk = pop["patients"], pop["percentile_key"]
+    refused = (
+        f"; {len(pop['refused'])} drawn patients refused by the planner" if pop["refused"] else ""
+    )
+    if not pop["ranking"]:
+        return f"over {n} patients: no controller is clean for every patient{refused}"
+    return (
+        f"best over {n} patients ({pk}, tracking and smoothness, Pareto): "
+        f"[bold]{escape(pop['ranking'][0])}[/]{refused}"
+    )

@@ -374,6 +374,9 @@ class PopulationSection(_Table):
     n: StrictInt = Field(300, ge=1, le=MAX_PATIENTS)
     #: Seed of the draws: numpy's SeedSequence takes an integer >= 0 (as simulation.seed).
     seed: StrictInt = Field(0, ge=0, le=2**64 - 1)
+    #: Patients ``cadel simulate`` ranks the controllers over (the first rank_n draws of
+    #: seed), 0..MAX_PATIENTS; 0 ranks on the nominal patient only.
+    rank_n: StrictInt = Field(50, ge=0, le=MAX_PATIENTS)
     body_mass_kg: PatientValue = Distribution(
         dist="normal", mean=73.0, sd=12.0, min=45.0, max=120.0
     )
@@ -586,6 +589,12 @@ n = 300
 # Seed of the draws (an integer >= 0): the same seed gives the same patients, and the
 # first k patients of a larger n are the same k patients.
 seed = 0
+# Patients `cadel simulate` ranks its controllers over (0-100000): the first rank_n
+# draws of seed, each controller judged by its 95th-percentile patient, the nominal
+# patient's table kept beside; 0 ranks on the nominal patient only.  50 (the 95th
+# percentile is then the third-worst patient) keep `cadel simulate` within about
+# 20-30 s more on two cores; `cadel study` runs the full population.
+rank_n = 50
 # Body mass [kg]: mean 73 kg, the body of [patient]'s forearm (2.2 % of 73 kg = 1.6 kg,
 # Winter 2009); the sd of 12 kg and the bounds 45-120 kg are an assumed adult spread,
 # not from a table.

@@ -191,6 +191,7 @@ def html_report(
     notes: Sequence[str] = (),
     analyses: Sequence[Any] | None = None,
     rank: bool = True,
+    population: Mapping[str, Any] | None = None,
 ) -> str:
     """The report as one HTML string.
 
@@ -201,6 +202,9 @@ def html_report(
     ``analyses`` (one :class:`~cadel.control.analysis.DesignAnalysis` per design, with
     its sampled loop) fill the design table; without them each design is analysed on
     its own plant with no measurement delay.
+
+    ``population`` (the ``population.json`` payload of ``cadel simulate``) adds the
+    ranking over the population's patients beside the nominal one.
     """
     now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     parts = [
@@ -233,6 +237,8 @@ def html_report(
             + ". Ranked on tracking and smoothness together (Pareto fronts): the criterion "
             "is stated above the metrics table.</p>"
         )
+    if population:
+        parts.append(_population_section(population, rows))
     sampled_bad = [
         f"{r['controller']} (spectral radius {fmt(r.get('spectral_radius'))})"
         for r in rows
@@ -359,3 +365,57 @@ def _design_table(designs: Sequence[Any], analyses: Sequence[Any] | None = None)
             f"<td>{fmt(r.get('sampled_phase_margin_deg'))}</td></tr>"
         )
     return "<table>" + head + "".join(body) + "</table>"
+
+
+def _population_section(pop: Mapping[str, Any], rows: Sequence[dict[str, Any]]) -> str:
+    """The ranking over the population's patients, with each controller's nominal error."""
+    nominal = {r["controller"]: r for r in rows}
+    pk = pop["percentile_key"]
+    best = pop["ranking"]
+    head = (
+        f"<h2>Over {pop['patients']} patients of the population</h2>"
+        f"<p class=note>Each controller at its {html.escape(pk)} patient (the worse side: "
+        "the largest errors, the smallest tension), ranked as above; a controller is "
+        "ranked only if every patient's run was stable, tracked and kept the cables "
+        "taut. "
+        + (
+            f"<b>Best over the population: {html.escape(best[0])}</b>; "
+            if best
+            else "<b>No controller is clean for every patient.</b> "
+        )
+        + (
+            f"on the nominal patient: {html.escape(pop['nominal_best'])}."
+            if pop.get("nominal_best")
+            else ""
+        )
+        + f" {html.escape(pop['imperfections'])}.</p>"
+    )
+    cols = (
+        ("peak_error_elbow_deg", f"peak elbow error {pk} [deg]"),
+        ("peak_error_elbow_deg_worst", "worst [deg]"),
+        ("nominal", "nominal patient [deg]"),
+        ("rms_jerk_after_1s_elbow_deg_s3", f"RMS jerk after 1 s {pk} [deg/s³]"),
+        ("min_tension_n", f"min tension {pk} [N]"),
+        ("fraction_stable", "stable"),
+        ("fraction_tension", "tension ok"),
+    )
+    order = {name: i for i, name in enumerate(best)}
+    prow = sorted(pop["rows"], key=lambda r: order.get(r["controller"], len(order)))
+    out = [head, "<table><tr><th class=l>controller</th>"]
+    out += [f"<th>{html.escape(label)}</th>" for _, label in cols]
+    out.append("</tr>")
+    for r in prow:
+        cls = ' class="best"' if best and r["controller"] == best[0] else ""
+        out.append(f"<tr{cls}><td class=l>{html.escape(r['controller'])}</td>")
+        for key, _ in cols:
+            if key == "nominal":
+                v = nominal.get(r["controller"], {}).get("peak_error_elbow_deg")
+                out.append(f"<td>{fmt(v)}</td>")
+            elif key.startswith("fraction_"):
+                v = r.get(key)
+                out.append(f"<td>{'' if v is None else f'{100 * v:.0f} %'}</td>")
+            else:
+                out.append(f"<td>{fmt(r.get(key))}</td>")
+        out.append("</tr>")
+    out.append("</table>")
+    return "".join(out)

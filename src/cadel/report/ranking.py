@@ -244,3 +244,52 @@ def ranking(
         :data:`MAX_SATURATED_FRACTION`.
     """
     return [r for r, _, _ in ranking_details(rows, limits=limits)]
+
+
+#: The study summary's metrics a population row takes at the percentile patient: the
+#: objectives, the limits' metrics and the tie-break of :func:`ranking`.
+POPULATION_ROW_METRICS: tuple[str, ...] = (
+    "peak_error_elbow_deg",
+    "rms_error_elbow_deg",
+    "rms_jerk_after_1s_elbow_deg_s3",
+    "saturated_fraction",
+    "peak_speed_elbow_deg_s",
+    "min_tension_n",
+    "peak_voltage_v",
+)
+
+
+def population_rows(
+    summary: Sequence[Mapping[str, Any]], percentile_key: str = "p95"
+) -> list[dict[str, Any]]:
+    """Rows :func:`ranking` ranks from a population study's summary, one per controller.
+
+    Each metric of :data:`POPULATION_ROW_METRICS` is the controller's value at its
+    percentile patient on the worse side (``*_p95`` of
+    :func:`cadel.sim.population_study.summarise`: the 95th-percentile peak error, the
+    5th-percentile tension); a controller counts as ``stable`` only when it was stable
+    (the whole cycle tracked, the sampled loop stable) for every patient, and as
+    ``slack`` when any patient's cable went slack, so that :func:`ranking` ranks only
+    the controllers that are clean for the whole population.
+
+    Parameters
+    ----------
+    summary : sequence of mapping
+        Rows of :func:`~cadel.sim.population_study.summarise` (one setting).
+    percentile_key : str
+        The summary's percentile suffix (:func:`~cadel.sim.population_study.percentile_key`).
+    """
+    out = []
+    for s in summary:
+        row: dict[str, Any] = {"controller": s["controller"], "patients": s["patients"]}
+        for key in POPULATION_ROW_METRICS:
+            row[key] = s.get(f"{key}_{percentile_key}")
+            row[f"{key}_median"] = s.get(f"{key}_median")
+            row[f"{key}_worst"] = s.get(f"{key}_worst")
+        row["fraction_stable"] = s.get("fraction_stable")
+        row["fraction_tension"] = s.get("fraction_tension")
+        row["stable"] = s.get("fraction_stable") == 1.0
+        row["partial"] = False
+        row["slack"] = s.get("fraction_tension") != 1.0
+        out.append(row)
+    return out

@@ -409,12 +409,15 @@ def write_report(
     trajectory,
     outcomes: Sequence[Any],
     formats: Sequence[str] = DEFAULT_FORMATS,
+    population: dict[str, Any] | None = None,
 ) -> None:
     """Write every file of the report into the folder ``out``.
 
     ``runs/NAME.mat`` / ``.csv`` / ``.parquet`` for each of ``formats`` (none: no
     ``runs`` folder, see :func:`write_runs`); always ``metrics.csv``, ``metrics.json``,
-    ``scenario.json``, ``figures/*.png`` and ``report.html``.
+    ``scenario.json``, ``figures/*.png`` and ``report.html``; with ``population`` (the
+    ranking over a population's patients, see ``cadel simulate``) ``population.json``
+    and its section of the report.
     """
     formats = parse_formats(",".join(formats)) if formats else ()
     runs = out / "runs"
@@ -459,6 +462,11 @@ def write_report(
     }
     atomic_write_text(out / "metrics.json", json.dumps(payload, indent=2, allow_nan=False) + "\n")
     atomic_write_text(out / "scenario.json", json.dumps(scenario.as_dict(), indent=2) + "\n")
+    if population is not None:
+        atomic_write_text(
+            out / "population.json",
+            json.dumps(_json(population), indent=2, allow_nan=False) + "\n",
+        )
     atomic_write_text(
         out / "report.html",
         html_report(
@@ -470,6 +478,7 @@ def write_report(
             trajectory=trajectory,
             analyses=[getattr(o, "analysis", None) for o in outcomes],
             notes=(imperfect.line(),),
+            population=population,
         ),
     )
 

@@ -302,10 +302,36 @@ def _probe_scheduler(address: str, timeout_s: float) -> None:
         comm = await connect(address, timeout=timeout_s, **Security().get_connection_args("client"))
         await comm.close()
 
+    async def bounded() -> None:
+        # connect's timeout does not bound the handshake: a port that accepts and never
+        # answers (not a Dask scheduler) would hang here without this
+        try:
+            await asyncio.wait_for(probe(), timeout_s)
+        except TimeoutError:
+            raise OSError(f"the port accepted but sent nothing in {timeout_s:g} s") from None
+
     where = f"scheduler {address}"
+    # a refused TCP port answers at once: say so without distributed's retries (which
+    # wait the whole timeout for a port that nothing listens on)
+    from distributed.comm import parse_address, parse_host_port
+
+    scheme, loc = parse_address(address)
+    if scheme == "tcp":
+        import socket
+
+        host, port = parse_host_port(loc)
+        try:
+            socket.create_connection((host, port), timeout=timeout_s).close()
+        except ConnectionRefusedError as err:
+            raise ConfigError(
+                f"{where}: nothing listens there (connection refused); check the address "
+                "and that `dask scheduler` runs there"
+            ) from err
+        except OSError:
+            pass  # a timeout or an unknown host: distributed's own attempt says it below
     with ThreadPoolExecutor(max_workers=1) as pool:  # a loop of its own, even under Jupyter's
         try:
-            pool.submit(asyncio.run, probe()).result()
+            pool.submit(asyncio.run, bounded()).result()
         except OSError as err:
             raise ConfigError(
                 f"{where}: no Dask scheduler answered within {timeout_s:g} s "
@@ -457,6 +483,9 @@ class DaskExecutor:
                 threads_per_worker=threads_per_worker,
                 processes=True,
                 dashboard_address=None,
+                # the scheduler's HTTP server on a free port (None still takes 8787, and
+                # warns when another cluster has it)
+                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                 silence_logs=logging.CRITICAL,
                 env={ENGINE_THREADS_ENV: engine_threads},
             )

@@ -6,9 +6,10 @@ configure the device; each then meets every valid patient of the population
 (:func:`cadel.sim.population.build_population`), under each imperfection setting
 (``"real"``: the scenario's sensors and friction, ``"ideal"``:
 :func:`cadel.sim.imperfections.ideal_scenario`).  A patient group (one anchor: one
-cable geometry) is one batched engine call of :func:`cadel.sim.engine.simulate`, cut
-into chunks of at most ``chunk_rows`` rows so that the records stay small; a patient's
-metrics are those of :func:`cadel.sim.metrics.run_metrics` on its row.
+cable geometry) is cut into chunks of at most ``chunk_rows`` rows, each one batched
+engine call per controller; a patient's metrics are accumulated in the compiled loop
+(:func:`cadel.sim.engine.simulate_metrics`, the definitions of
+:func:`cadel.sim.metrics.run_metrics`, which the nominal rows use on their record).
 
 Per patient and controller the study also analyses the sampled loop linearised about
 that patient (:func:`cadel.control.analysis.sampled_closed_loop` and the margins of
@@ -74,6 +75,7 @@ SUMMARY_METRICS: tuple[str, ...] = (
     "saturated_fraction",
     "min_tension_n",
     "rms_jerk_after_1s_elbow_deg_s3",
+    "peak_speed_elbow_deg_s",
     "spectral_radius",
     "gain_margin_db",
     "phase_margin_deg",
@@ -414,7 +416,9 @@ def check_percentile(percentile: Any, field: str = "percentile") -> float:
     if isinstance(percentile, bool) or not (0.0 < p < 100.0):
         raise ConfigError(
             f"{field} must be a number strictly between 0 and 100 (95 for the 95th "
-            f"percentile), got {percentile!r}"
+            f"percentile), got {percentile:g}"
+            if isinstance(percentile, (int, float))
+            else f"{field} must be a number strictly between 0 and 100, got {percentile!r}"
         )
     return p
 
@@ -448,8 +452,8 @@ def summarise(result: StudyResult) -> list[dict[str, Any]]:
 
     The percentile is ``result.percentile`` (keys ``*_p95`` for 95, see
     :func:`percentile_key`).  It and "worst" are on the worse side of each metric (for
-    95: the 5th percentile and the minimum for the minimum tension and the margins).  A metric with no finite value
-    (e.g. a margin of a loop with no crossover) is NaN.
+    95: the 5th percentile and the minimum for the minimum tension and the margins).  A
+    metric with no finite value (e.g. a margin of a loop with no crossover) is NaN.
     """
     q = check_percentile(result.percentile)
     pk = percentile_key(q)
