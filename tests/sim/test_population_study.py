@@ -151,7 +151,7 @@ def test_the_command_writes_the_tables_summary_and_report(tmp_path, capsys):
     worst_rho = max(float(r["spectral_radius"]) for r in rows)
     assert summary["least_robust"][0]["value"] == pytest.approx(worst_rho, rel=1e-12)
     html = (out / "report.html").read_text()
-    assert "cadel population study" in html and html.count("data:image/png;base64,") == 2
+    assert "cadel population study" in html and html.count("data:image/png;base64,") == 3
 
 
 @pytest.mark.parametrize(

@@ -77,10 +77,13 @@ SUMMARY_METRICS: tuple[str, ...] = (
     "rms_jerk_after_1s_elbow_deg_s3",
     "peak_speed_elbow_deg_s",
     "spectral_radius",
+    "min_damping",
     "gain_margin_db",
     "phase_margin_deg",
 )
-_SMALLER_IS_WORSE = frozenset({"min_tension_n", "gain_margin_db", "phase_margin_deg"})
+_SMALLER_IS_WORSE = frozenset(
+    {"min_tension_n", "min_damping", "gain_margin_db", "phase_margin_deg"}
+)
 
 #: Patients of one chunk at most (one engine call per controller; the metrics are
 #: accumulated in the loop, so a chunk keeps no record).  Large enough that the
@@ -159,8 +162,90 @@ def _patient_models(pop: Population, setting_model: DeviceModel) -> list[DeviceM
     return [m for m in out if m is not None]
 
 
+#: Poles with ``|z|`` at most this are the delay line's (exactly ``z = 0``; eigvals puts a
+#: repeated zero at about ``sqrt(eps) ~ 1e-8``): they have no continuous equivalent.
+_ZERO_POLE_ABS = 1e-6
+
+
+def _continuous_poles(poles: Any, dt_s: float) -> np.ndarray:
+    """The continuous equivalents ``s = ln(z) / dt`` of sampled poles ``z`` [rad/s].
+
+    For ``z = r e^{i theta}`` (``theta`` in ``(-pi, pi]``), ``s = (ln r + i theta) / dt``:
+    the pole a continuous loop would need for its sampled response to match, so that
+    ``w_n = |s|`` is its natural frequency [rad/s] and ``zeta = -Re(s) / |s|`` its damping
+    ratio.  Two kinds of pole have no equivalent and give ``nan + nan j``:
+
+    * a real negative ``z`` (``Im z == 0``, exact for a real matrix's eigenvalues): it
+      alternates sign each sample, a response at the Nyquist frequency that no single
+      continuous pole produces (``ln z`` would need ``theta = pi`` for a pole with no
+      conjugate);
+    * ``|z| <= 1e-6``: the delay line's poles at ``z = 0`` (``ln 0 = -inf``).
+
+    Parameters
+    ----------
+    poles : array_like of complex, shape (n,)
+        z-plane poles.
+    dt_s : float
+        Sampling period [s].
+
+    Returns
+    -------
+    ndarray of complex, shape (n,)
+        ``s`` [rad/s], ``nan + nan j`` where there is no equivalent.
+    """
+    z = np.asarray(poles, dtype=np.complex128).ravel()
+    ok = (np.abs(z) > _ZERO_POLE_ABS) & ~((z.imag == 0.0) & (z.real < 0.0))
+    s = np.full(z.shape, complex(math.nan, math.nan), dtype=np.complex128)
+    s[ok] = np.log(z[ok]) / float(dt_s)  # principal branch: theta in (-pi, pi]
+    return s
+
+
+def _damping_and_frequency(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(zeta, w_n / 2 pi [Hz])`` of continuous poles ``s`` [rad/s] (NaN stays NaN).
+
+    ``zeta = -Re(s) / |s|`` is 1 for a stable real pole, -1 for an unstable one, and
+    negative for any pole in the right half plane.
+    """
+    wn = np.abs(s)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zeta = -s.real / wn
+    return zeta, wn / (2.0 * math.pi)
+
+
+def _pole_figures(poles: Any, dt_s: float) -> dict[str, float]:
+    """The dominant pole's damping and frequency, and the smallest damping, of a sampled loop.
+
+    ``dominant_damping`` and ``dominant_frequency_hz`` [Hz] belong to the pole of largest
+    ``|z|`` (whose ``|z|`` is the spectral radius; conjugates tie and give the same
+    figures); NaN when that pole has no continuous equivalent (a real negative pole, or
+    every pole at ``z = 0``).  ``min_damping`` is the smallest ``zeta`` over every pole
+    with an equivalent (:func:`_continuous_poles`: the delay line's ``z = 0`` and real
+    negative poles left out), NaN when none has one.
+    """
+    z = np.asarray(poles, dtype=np.complex128).ravel()
+    nan = {"dominant_damping": math.nan, "dominant_frequency_hz": math.nan}
+    if z.size == 0:
+        return nan | {"min_damping": math.nan}
+    zeta, f_hz = _damping_and_frequency(_continuous_poles(z, dt_s))
+    i = int(np.argmax(np.abs(z)))
+    have = np.isfinite(zeta)
+    return {
+        "dominant_damping": float(zeta[i]),
+        "dominant_frequency_hz": float(f_hz[i]),
+        "min_damping": float(zeta[have].min()) if have.any() else math.nan,
+    }
+
+
 def _linear_figures(design: Any, lin: Any, delay: int, with_margins: bool) -> dict[str, Any]:
-    """Spectral radius (and margins) of ``design``'s sampled loop on the linear plant ``lin``."""
+    """Spectral radius, dominant-pole figures (and margins) of ``design``'s sampled loop
+    on the linear plant ``lin``.
+
+    The keys: ``sampled_stable``, ``spectral_radius`` (the dominant pole's ``|z|``),
+    ``dominant_damping``, ``dominant_frequency_hz`` [Hz] and ``min_damping``
+    (:func:`_pole_figures`), ``gain_margin_db`` and ``phase_margin_deg`` (NaN without
+    ``with_margins``).  The poles themselves stay out of the rows (a tidy table): the
+    report recomputes them for a bounded sample of patients (:func:`_sampled_poles`).
+    """
     from cadel.control.analysis import margins, sampled_closed_loop, sampled_loop_transfer
 
     sl = sampled_closed_loop(design.controller, lin, delay_samples=delay)
@@ -171,9 +256,98 @@ def _linear_figures(design: Any, lin: Any, delay: int, with_margins: bool) -> di
     return {
         "sampled_stable": bool(sl.stable),
         "spectral_radius": float(sl.spectral_radius),
+        **_pole_figures(sl.poles, sl.dt_s),
         "gain_margin_db": gm,
         "phase_margin_deg": pm,
     }
+
+
+#: The report's pole sample: every patient up to this many, else a random draw of this
+#: many (seed :data:`_POLE_SAMPLE_SEED`) and each controller's worst few.
+_POLE_SAMPLE_RANDOM = 200
+_POLE_SAMPLE_WORST = 20
+_POLE_SAMPLE_SEED = 0
+
+
+@dataclass(frozen=True)
+class _PoleSample:
+    """The sampled-loop poles of some patients of a study under one setting.
+
+    Attributes
+    ----------
+    setting : str
+    rows : tuple of int
+        The patients' positions in ``population.patients``, ascending.
+    dt_s : dict of str to float
+        Each controller's period [s].
+    poles : dict of str to list of ndarray of complex
+        Per controller, one array of z-plane poles per patient of ``rows``.
+    nominal : dict of str to ndarray of complex
+        Per controller, the poles on the scenario's own patient.
+    """
+
+    setting: str
+    rows: tuple[int, ...]
+    dt_s: dict[str, float]
+    poles: dict[str, list[np.ndarray]]
+    nominal: dict[str, np.ndarray]
+
+
+def _pole_sample_rows(result: StudyResult, setting: str) -> tuple[int, ...]:
+    """Which patients :func:`_sampled_poles` recomputes: all of them up to
+    ``_POLE_SAMPLE_RANDOM``; else that many drawn at random (a fixed seed: the same
+    figure each time), with each controller's ``_POLE_SAMPLE_WORST`` largest spectral
+    radii and smallest ``min_damping`` added (the patients the figure must not miss)."""
+    n = len(result.population.patients)
+    if n <= _POLE_SAMPLE_RANDOM:
+        return tuple(range(n))
+    rng = np.random.default_rng(_POLE_SAMPLE_SEED)
+    chosen = set(rng.choice(n, size=_POLE_SAMPLE_RANDOM, replace=False).tolist())
+    sel = [r for r in result.rows if r["setting"] == setting]
+    for name in result.controllers:
+        rs = [r for r in sel if r["controller"] == name]  # patient order: position = j
+        for key, sign in (("spectral_radius", -1.0), ("min_damping", 1.0)):
+            v = np.array([float(r.get(key, math.nan)) for r in rs])
+            v = np.where(np.isfinite(v), sign * v, math.inf)
+            chosen.update(np.argsort(v, kind="stable")[:_POLE_SAMPLE_WORST].tolist())
+    return tuple(sorted(int(j) for j in chosen))
+
+
+def _sampled_poles(result: StudyResult, setting: str) -> _PoleSample:
+    """The sampled-loop poles of a bounded sample of the study's patients
+    (:func:`_pole_sample_rows`), recomputed as the study computed its rows.
+
+    The controllers are designed again on the nominal patient
+    (:func:`cadel.control.factory.design_all`, deterministic), each patient's device is
+    :func:`_patient_models` under the setting's friction, linearised, and closed with the
+    setting's measurement delay.  Cost: the designs (about 0.1 s for ten controllers)
+    and one linearisation and eigenvalue problem per (patient, controller), about 0.25
+    ms: at most ``200 + 40 x controllers`` patients, so a few seconds at most whatever
+    the population's size.
+    """
+    from cadel.control.analysis import measurement_delay_samples, sampled_closed_loop
+    from cadel.control.factory import design_all
+
+    scenario = result.scenario
+    sc = _setting_scenario(scenario, setting)
+    designs = design_all(scenario, DeviceModel.from_scenario(scenario), list(result.controllers))
+    dt = 1.0 / sc.simulation.controller_rate_hz
+    delay = measurement_delay_samples(sc.simulation.measurement_delay_s, dt)
+    base_model = DeviceModel.from_scenario(sc)
+    rows = _pole_sample_rows(result, setting)
+    models = _patient_models(result.population, base_model)
+    lins = [models[j].linearise() for j in rows]
+    base_lin = base_model.linearise()
+    poles: dict[str, list[np.ndarray]] = {}
+    nominal: dict[str, np.ndarray] = {}
+    dts: dict[str, float] = {}
+    for d in designs:
+        dts[d.name] = float(d.controller.dt_s)
+        poles[d.name] = [
+            sampled_closed_loop(d.controller, lin, delay_samples=delay).poles for lin in lins
+        ]
+        nominal[d.name] = sampled_closed_loop(d.controller, base_lin, delay_samples=delay).poles
+    return _PoleSample(setting, rows, dts, poles, nominal)
 
 
 def _flags(m: dict[str, Any]) -> dict[str, bool]:
