@@ -172,17 +172,20 @@ def test_a_worker_killed_mid_map_loses_no_result(
     assert heard[-1] == new_events[0]
 
 
-def test_a_chunk_that_kills_every_worker_is_given_up(dask_executor: DaskExecutor) -> None:
+def test_a_chunk_that_kills_every_worker_is_given_up() -> None:
     # os._exit ends the worker process that runs it: the scheduler reschedules the chunk
-    # until allowed-failures (3 by default) is exceeded, then reports KilledWorker
-    events_before = len(dask_executor.events)
-    with pytest.raises(ConfigError) as info:
-        within(SAFETY_NET_S, lambda: dask_executor.map(os._exit, [3]))
+    # until allowed-failures (3 by default) is exceeded, then reports KilledWorker.  On a
+    # cluster of its own: after four deaths in a row its nannies may take minutes to
+    # bring the workers back on a busy machine, and the module's other tests need both
+    pytest.importorskip("distributed")
+    with DaskExecutor(local_workers=2, connect_timeout_s=SAFETY_NET_S) as executor:
+        with pytest.raises(ConfigError) as info:
+            within(SAFETY_NET_S, lambda: executor.map(os._exit, [3]))
+        new_events = list(executor.events)
     message = str(info.value)
     assert "\n" not in message
     assert message.startswith("chunk 0 (of 0..0) failed: the workers running it died 4 times")
     assert "allowed-failures = 3" in message
-    new_events = dask_executor.events[events_before:]
     assert len(new_events) == 4
     assert all(" lost; chunk 0 rescheduled" in event for event in new_events[:3])
     assert new_events[3].endswith(" lost; chunk 0 given up")
