@@ -22,10 +22,11 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
+from sim.dask_support import within  # tests/ is on sys.path (its conftest.py)
 
 from cadel.errors import ConfigError
 from cadel.sim.executors import DaskExecutor, LocalExecutor, open_executor
@@ -53,26 +54,6 @@ def range_length_for(duration_s: float) -> int:
     sum(range(length))
     elapsed = max(time.perf_counter() - start, 1e-4)
     return max(10_000, int(length * duration_s / elapsed))
-
-
-def within(seconds: float, call: Callable[[], Any]) -> Any:
-    """``call()``, failing the test if it has not returned after ``seconds``."""
-    outcome: dict[str, Any] = {}
-
-    def run() -> None:
-        try:
-            outcome["value"] = call()
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the test thread below
-            outcome["error"] = exc
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    thread.join(seconds)
-    if thread.is_alive():
-        pytest.fail(f"still running after {seconds:g} s")
-    if "error" in outcome:
-        raise outcome["error"]
-    return outcome["value"]
 
 
 @pytest.fixture(scope="module")

@@ -22,13 +22,13 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from sim.dask_support import within  # tests/ is on sys.path (its conftest.py)
 
 from cadel.cli.main import main
 from cadel.config import Scenario, load_scenario
@@ -54,26 +54,6 @@ CHUNK_ROWS = 3
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", pytest.PytestUnknownMarkWarning)
     pytestmark = pytest.mark.xdist_group("dask")
-
-
-def within(seconds: float, call: Callable[[], Any]) -> Any:
-    """``call()``, failing the test if it has not returned after ``seconds``."""
-    outcome: dict[str, Any] = {}
-
-    def run() -> None:
-        try:
-            outcome["value"] = call()
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the test thread below
-            outcome["error"] = exc
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    thread.join(seconds)
-    if thread.is_alive():
-        pytest.fail(f"still running after {seconds:g} s")
-    if "error" in outcome:
-        raise outcome["error"]
-    return outcome["value"]
 
 
 def same_value(a: Any, b: Any) -> bool:

@@ -162,7 +162,25 @@ def _chunk_failed(index: int, total: int, cause: str) -> ConfigError:
     return ConfigError(f"chunk {index} (of 0..{total - 1}) failed: {cause}")
 
 
-class LocalExecutor:
+class _ClosedOnExit:
+    """``with executor:`` closes it (both executors)."""
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class LocalExecutor(_ClosedOnExit):
     """Runs every chunk in this process, one after another, in order.
 
     The default executor: no Dask process is started.  The engine inside each chunk
@@ -228,17 +246,6 @@ class LocalExecutor:
 
     def close(self) -> None:
         """Nothing to release."""
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def _import_distributed() -> ModuleType:
@@ -344,7 +351,7 @@ def _probe_scheduler(address: str, timeout_s: float) -> None:
             ) from err
 
 
-class DaskExecutor:
+class DaskExecutor(_ClosedOnExit):
     """Runs the chunks on a Dask cluster: a LocalCluster it starts, or a running scheduler.
 
     Parameters
@@ -617,17 +624,6 @@ class DaskExecutor:
     def close(self) -> None:
         """Close the client, and the LocalCluster if this executor started it."""
         self._stack.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def _chunks(indices: list[int]) -> str:
