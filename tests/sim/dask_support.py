@@ -8,6 +8,9 @@ from typing import Any
 
 import pytest
 
+#: A safety net for calls that should return long before it (no timing is asserted) [s].
+SAFETY_NET_S = 120.0
+
 
 def within(seconds: float, call: Callable[[], Any]) -> Any:
     """``call()``, failing the test if it has not returned after ``seconds``."""

@@ -22,17 +22,15 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from sim.dask_support import within  # tests/ is on sys.path (its conftest.py)
+from sim.dask_support import SAFETY_NET_S, within  # tests/ is on sys.path (its conftest.py)
 
 from cadel.errors import ConfigError
 from cadel.sim.executors import DaskExecutor, LocalExecutor, open_executor
 
 #: The longest a step may take before the test counts it as hung [s].
-SAFETY_NET_S = 120.0
 
 # one xdist worker runs every test of this module, so that one LocalCluster serves them
 # (the mark is xdist's: unknown, and harmless, when the tests run with -p no:xdist)
@@ -54,23 +52,6 @@ def range_length_for(duration_s: float) -> int:
     sum(range(length))
     elapsed = max(time.perf_counter() - start, 1e-4)
     return max(10_000, int(length * duration_s / elapsed))
-
-
-@pytest.fixture(scope="module")
-def cluster() -> Iterator[tuple[DaskExecutor, list[str]]]:
-    pytest.importorskip("distributed")
-    heard: list[str] = []
-    executor = DaskExecutor(local_workers=2, connect_timeout_s=SAFETY_NET_S, on_event=heard.append)
-    yield executor, heard
-    executor.close()
-
-
-@pytest.fixture
-def dask_executor(cluster: tuple[DaskExecutor, list[str]]) -> DaskExecutor:
-    """The module's executor with both workers up (a killed one is restarted by its nanny)."""
-    executor, _heard = cluster
-    executor.client.wait_for_workers(2, timeout=SAFETY_NET_S)
-    return executor
 
 
 # --- the same results, in order -------------------------------------------------------

@@ -23,12 +23,11 @@ import signal
 import subprocess
 import sys
 import warnings
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from sim.dask_support import within  # tests/ is on sys.path (its conftest.py)
+from sim.dask_support import SAFETY_NET_S, within  # tests/ is on sys.path (its conftest.py)
 
 from cadel.cli.main import main
 from cadel.config import Scenario, load_scenario
@@ -37,7 +36,6 @@ from cadel.sim.population import Population, sample_population
 from cadel.sim.population_study import StudyResult, run_study
 
 #: The longest a step may take before the test counts it as hung [s].
-SAFETY_NET_S = 120.0
 
 #: A short motion (4.5 s) so that a study of a few patients takes seconds.
 SHORT = (
@@ -113,23 +111,6 @@ def local(patients: tuple[Scenario, Population]) -> StudyResult:
     assert result.executor.startswith("local threads")
     assert result.chunks > 2  # several chunks: the order of the results is at stake
     return result
-
-
-@pytest.fixture(scope="module")
-def cluster() -> Iterator[tuple[DaskExecutor, list[str]]]:
-    pytest.importorskip("distributed")
-    heard: list[str] = []
-    executor = DaskExecutor(local_workers=2, connect_timeout_s=SAFETY_NET_S, on_event=heard.append)
-    yield executor, heard
-    executor.close()
-
-
-@pytest.fixture
-def dask_executor(cluster: tuple[DaskExecutor, list[str]]) -> DaskExecutor:
-    """The module's executor with both workers up (a killed one is restarted by its nanny)."""
-    executor, _heard = cluster
-    executor.client.wait_for_workers(2, timeout=SAFETY_NET_S)
-    return executor
 
 
 # --- the same rows on Dask --------------------------------------------------------------

@@ -209,13 +209,7 @@ def simulate(
     -------
     SimResult
     """
-    opts = SimOptions() if options is None else options
-    rows = plant.batch_params if batch is None else int(batch)
-    if rows < 1:
-        raise ConfigError(f"batch must be >= 1, got {rows}")
-    ref_model = plant.model if reference_model is None else reference_model
-    if plant.n_states == 0 or not plant.coupled:
-        raise ConfigError("simulate needs a coupled device plant (the motors on the forearm)")
+    opts, rows, ref_model = _run_inputs(plant, reference_model, options, batch)
     if opts.continuous_controller:
         return _simulate_continuous(controller, plant, trajectory, ref_model, opts, rows)
     prep = _prepare(controller, plant, trajectory, ref_model, opts, rows, record=True)
@@ -256,15 +250,9 @@ def simulate_metrics(
         (the continuous-controller option, or two reversal windows that overlap): use
         :func:`simulate` and :func:`cadel.sim.metrics.run_metrics`.
     """
-    opts = SimOptions() if options is None else options
+    opts, rows, ref_model = _run_inputs(plant, reference_model, options, batch)
     if opts.continuous_controller:
         return None
-    rows = plant.batch_params if batch is None else int(batch)
-    if rows < 1:
-        raise ConfigError(f"batch must be >= 1, got {rows}")
-    ref_model = plant.model if reference_model is None else reference_model
-    if plant.n_states == 0 or not plant.coupled:
-        raise ConfigError("simulate needs a coupled device plant (the motors on the forearm)")
     args, mref, t_all, _ = _prepare(controller, plant, trajectory, ref_model, opts, rows, False)
     inputs = stream_inputs(t_all, mref.elbow.alpha, trajectory, plant.model.geometry)
     if inputs is None:
@@ -275,6 +263,23 @@ def simulate_metrics(
     acc = initial_acc(rows)
     _run_chunks(run_chunk, rows, (*args, True, sref, wtab, sp, acc))
     return finish(acc, t_all, pretension_n=plant.model.pretension_n, geometry=plant.model.geometry)
+
+
+def _run_inputs(
+    plant: NonlinearPlant,
+    reference_model: DeviceModel | None,
+    options: SimOptions | None,
+    batch: int | None,
+) -> tuple[SimOptions, int, DeviceModel]:
+    """The options, rows and reference model of a run, checked (both entry points)."""
+    opts = SimOptions() if options is None else options
+    rows = plant.batch_params if batch is None else int(batch)
+    if rows < 1:
+        raise ConfigError(f"batch must be >= 1, got {rows}")
+    ref_model = plant.model if reference_model is None else reference_model
+    if plant.n_states == 0 or not plant.coupled:
+        raise ConfigError("simulate needs a coupled device plant (the motors on the forearm)")
+    return opts, rows, ref_model
 
 
 def _prepare(
