@@ -319,3 +319,23 @@ def test_config_show_and_log_show_import_neither_numba_nor_control_nor_matplotli
         loaded = _modules_after(_cli(args))
         assert "cadel.config.scenario" in loaded  # the probe did the work
         assert not loaded & light, (args, sorted(loaded & light))
+
+
+def test_every_module_with_compiled_kernels_stamps_the_cache():
+    """A kernel inlined from a module outside ``KERNEL_SOURCES`` would stay cached after
+    an edit or an upgrade of that module (the streamed metrics of ``sim/_stream.py``,
+    inlined into the simulator's loop, once did): every module that compiles a function
+    with ``njit`` is in the stamp (``_jit.py`` only defines the decorator)."""
+    import re
+
+    import cadel
+    from cadel.control._kernel import KERNEL_SOURCES
+
+    root = Path(cadel.__file__).parent
+    compiled = {
+        p.relative_to(root).as_posix()
+        for p in root.rglob("*.py")
+        if re.search(r"^@njit\(", p.read_text(), flags=re.M)
+    }
+    assert compiled, "no module with @njit found: the search is wrong"
+    assert compiled <= set(KERNEL_SOURCES), sorted(compiled - set(KERNEL_SOURCES))

@@ -38,7 +38,13 @@ _NB = {"cache": True, "nogil": True, "error_model": "numpy"}
 # the sources of all of cadel's kernel modules.
 
 #: The kernel modules (relative to the cadel package) whose code the stamped functions embed.
-KERNEL_SOURCES = ("model/_kernels.py", "model/_friction.py", "control/_kernel.py", "sim/_loop.py")
+KERNEL_SOURCES = (
+    "model/_kernels.py",
+    "model/_friction.py",
+    "control/_kernel.py",
+    "sim/_loop.py",
+    "sim/_stream.py",
+)
 _PACKAGE = Path(__file__).resolve().parent.parent
 
 

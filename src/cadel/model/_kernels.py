@@ -314,6 +314,20 @@ def shaft_friction_lanes(
     iw = nd + (0 if coupled else i)
     fp = friction_params(mot)
     L = X.shape[1]
+    if mot[10] == 0.0:
+        # the Coulomb law (law 0, the default) through coulomb_friction_torque: its law
+        # code is a constant there, so the compiler drops the Stribeck branch (exp, pow)
+        # from the loop.  With the code read from ``fp`` the loop evaluated exp and pow
+        # for every row and motor (if-converted): 2/3 of the simulator's time.  The same
+        # operations as friction_torque's law 0, so the same result bit for bit.
+        tc, wc = mot[8], mot[9]
+        if add:
+            for r in range(L):
+                out[r] += coulomb_friction_torque(X[iw, r], tc, wc)
+        else:
+            for r in range(L):
+                out[r] = coulomb_friction_torque(X[iw, r], tc, wc)
+        return
     if mot[10] < 2.0:  # no load term: G is not read
         if add:
             for r in range(L):
@@ -322,7 +336,31 @@ def shaft_friction_lanes(
             for r in range(L):
                 out[r] = friction_torque(X[iw, r], 0.0, fp)
         return
-    kt = mot[0]
+    if mot[10] == 2.0:
+        # the load-dependent law with its code a constant (no Stribeck exp in the loop)
+        fp2 = (mot[8], mot[9], 2.0, mot[11], mot[12], mot[13], mot[14], mot[15])
+        _gearbox_friction_lanes(X, iw, mot[0], coupled, n_mot, geo, LD, T, fp2, out, add)
+    else:
+        _gearbox_friction_lanes(X, iw, mot[0], coupled, n_mot, geo, LD, T, fp, out, add)
+
+
+@njit(**_INL)
+def _gearbox_friction_lanes(
+    X: np.ndarray,
+    iw: int,
+    kt: float,
+    coupled: int,
+    n_mot: int,
+    geo: np.ndarray,
+    LD: np.ndarray,
+    T: np.ndarray,
+    fp: tuple,
+    out: np.ndarray,
+    add: bool,
+) -> None:
+    """The load-dependent laws' loop of :func:`shaft_friction_lanes` (speed in row
+    ``iw`` of ``X``, BAM's gearbox torque from the current ``T[1]`` and the forearm)."""
+    L = X.shape[1]
     if not coupled:
         for r in range(L):
             f = friction_torque(X[iw, r], abs(kt * T[1, r]), fp)
@@ -393,9 +431,9 @@ def forces_lanes(
     T: np.ndarray,
 ) -> None:
     """Torques, inverse inertia and Jacobian of every row into ``F``, shape
-    (4 n_dof + 2, rows): the linear motor torque, every other torque, the inverse
+    (4 n_dof + 3, rows): the linear motor torque, every other torque, the inverse
     inertia and its slope with the elbow angle (``n_dof`` rows each), then the Jacobian
-    ``J = dtheta/dalpha`` and ``1/J`` (NaN when uncoupled).  ``T`` (2, rows) is scratch."""
+    ``J = dtheta/dalpha``, ``1/J`` and ``dJ/dalpha`` (NaN when uncoupled).  ``T`` (2, rows) is scratch."""
     nd, n_mot, coupled = lay[0], lay[1], lay[4]
     kt, fm, im = mot[0], mot[4], mot[5]
     # the friction is on with a Coulomb level or any extended law (whose parameters the
@@ -430,6 +468,7 @@ def forces_lanes(
         for r in range(L):
             F[4 * nd, r] = math.nan
             F[4 * nd + 1, r] = math.nan
+            F[4 * nd + 2, r] = math.nan
         return
     nim = n_mot * im
     c0, rho, l0, R, cpsi, spsi = geo[0], geo[1], geo[3], geo[4], geo[5], geo[6]
@@ -460,6 +499,7 @@ def forces_lanes(
         F[3 * nd, r] = s * s * 2.0 * ie * Ja * (iJ2 * iJ)
         F[4 * nd, r] = J
         F[4 * nd + 1, r] = iJ
+        F[4 * nd + 2, r] = Ja
 
 
 #: Up to this many rows the small matrix products run row by row with the matrix loops
@@ -570,7 +610,7 @@ def step_lanes(
 
     ``X`` (n_x, rows) -> ``OUT`` (may be ``X`` itself: ``X`` is not read once ``OUT`` is
     written); ``U`` (n_motors, rows) held voltages.  After ``OUT``, work arrays with
-    rows as their last axis: ``F`` (4 n_dof + 2) the forces (ends with those of the
+    rows as their last axis: ``F`` (4 n_dof + 3) the forces (ends with those of the
     start of the step), ``T`` (2), ``SM`` (n_dof) the inverse inertia of the linear
     part, ``M`` (max(n_var, 1)) the fitted entries of each row's blocks (the blocks
     ``[Phi, Gamma_B, Gamma1_G, Gamma2_G/h]`` are ``c0`` plus these at ``var``),
@@ -712,7 +752,7 @@ def step_work(nx: int, nd: int, n_var: int, L: int) -> tuple:
     ``L`` rows (allocated once per run, reused at every step)."""
     e = np.empty
     return (
-        e((4 * nd + 2, L)),
+        e((4 * nd + 3, L)),
         e((2, L)),
         e((nd, L)),
         e((max(n_var, 1), L)),
@@ -789,7 +829,7 @@ def forces_rows(
     nd = lay[0]
     Xl = np.ascontiguousarray(X.T)
     Ul = np.ascontiguousarray(U.T)
-    F = np.empty((4 * nd + 2, rows))
+    F = np.empty((4 * nd + 3, rows))
     T = np.empty((2, rows))
     forces_lanes(Xl, Ul, geo, mot, lay, load_lanes(load, 0, rows), F, T)
     acc = np.empty((rows, nd))

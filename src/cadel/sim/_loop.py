@@ -33,7 +33,7 @@ from cadel.model._kernels import (
     step_lanes,
     step_work,
 )
-from cadel.sim._stream import accumulate_lanes
+from cadel.sim._stream import accumulate_lanes, lanes_acc, store_acc
 
 #: Columns of the recorded signals, per row and recorded sample.
 RECORD = (
@@ -240,6 +240,9 @@ def run_chunk(
     for q in range(delay + 1):
         for r in range(L):
             buf_om[q, r] = TH[r]
+    # the streamed accumulators of the chunk's rows as lanes (written back at the end)
+    AC = lanes_acc(acc, lo, L if stream else 0)
+    AL = np.empty(L)
     _sampled_steps(
         X,
         XN,
@@ -296,8 +299,11 @@ def run_chunk(
         sref,
         wtab,
         sp,
-        acc,
+        AL,
+        AC,
     )
+    if stream:
+        store_acc(AC, lo, acc)
 
 
 @njit(**_NB, _nrt=False)
@@ -357,7 +363,8 @@ def _sampled_steps(
     sref: np.ndarray,
     wtab: np.ndarray,
     sp: np.ndarray,
-    acc: np.ndarray,
+    AL: np.ndarray,
+    AC: np.ndarray,
 ) -> None:
     """The time loop of :func:`run_chunk` over arrays it allocated.
 
@@ -442,7 +449,7 @@ def _sampled_steps(
                 _record(X, U, U0, Vo, TM, alive, geo, mot, lay, LD, F, T, A, lo, ir, rec, write)
                 if stream:
                     accumulate_lanes(
-                        X, alive, A, U0, Vo, ref[k, 0], k, sref, wtab, sp, geo, lo, acc
+                        X, alive, A, U0, Vo, ref[k, 0], k, sref, wtab, sp, geo, F, lay[0], AL, AC
                     )
                 ir += write
                 _copy(XN, X)

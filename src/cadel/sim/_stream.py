@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cadel._jit import njit
-from cadel.model._kernels import elbow_from_motor, pose_terms
+from cadel.model._kernels import elbow_from_motor
 
 FloatArray = NDArray[np.float64]
 
@@ -136,6 +136,25 @@ def stream_inputs(
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def lanes_acc(acc: np.ndarray, lo: int, L: int) -> np.ndarray:
+    """Rows ``lo:lo+L`` of the accumulators ``acc`` (rows, N_ACC), variable-major
+    (N_ACC, L) as the loop's other lanes (a chunk's own copy; :func:`store_acc`)."""
+    AC = np.empty((acc.shape[1], L))
+    for j in range(acc.shape[1]):
+        for r in range(L):
+            AC[j, r] = acc[lo + r, j]
+    return AC
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def store_acc(AC: np.ndarray, lo: int, acc: np.ndarray) -> None:
+    """Write a chunk's lanes ``AC`` back into rows ``lo:`` of ``acc``."""
+    for j in range(AC.shape[0]):
+        for r in range(AC.shape[1]):
+            acc[lo + r, j] = AC[j, r]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def accumulate_lanes(
     X: np.ndarray,
     alive: np.ndarray,
@@ -148,35 +167,51 @@ def accumulate_lanes(
     wtab: np.ndarray,
     sp: np.ndarray,
     geo: np.ndarray,
-    lo: int,
-    acc: np.ndarray,
+    F: np.ndarray,
+    nd: int,
+    AL: np.ndarray,
+    AC: np.ndarray,
 ) -> None:
-    """Add sample ``k`` of the rows of a chunk to their accumulators.
+    """Add sample ``k`` of the rows of a chunk to their accumulators ``AC`` (N_ACC, rows).
 
     ``X`` (n_x, rows) the state at the sample (a row not ``alive`` has diverged: its
     record would be NaN from there on), ``A`` (6, rows) the loop's sample values
     (``A[0]`` motor acceleration, ``A[1]`` lowest tension, ``A[2]`` armature voltage,
     ``A[3]`` current: :func:`cadel.sim._loop._record`), ``Uo``/``Vo`` the saturated and
-    unsaturated commands; ``sp`` = ``[dt, u_max, theta_lo, theta_hi, lost_deg]``.
+    unsaturated commands; ``sp`` = ``[dt, u_max, theta_lo, theta_hi, lost_deg]``;
+    ``F`` (4 n_dof + 3, rows) the plant's forces of this state
+    (:func:`cadel.model._kernels.forces_lanes`: the Jacobian ``J`` and ``dJ/dalpha`` are
+    read there, not evaluated again), ``nd`` the plant's degrees of freedom; ``AL``
+    (rows,) scratch.
+
+    The elbow angle's ``asin`` has a loop of its own.  A loop whose updates were all
+    selects on the covered mask (to let the compiler vectorise it) measured slower:
+    with 22 accumulator rows and 8 inputs the vectoriser gives up on the aliasing checks.
     """
     dt, umax, th_lo, th_hi, lost = sp[0], sp[1], sp[2], sp[3], sp[4]
-    c0, rho, l0, R, cpsi, spsi = geo[0], geo[1], geo[3], geo[4], geo[5], geo[6]
-    i2rho, iR = 0.5 / rho, 1.0 / R
     aref = sref[k, 0]
     w = int(sref[k, 1])
     late = sref[k, 2] > 0.0
     sat = umax * (1 - 1e-12)
-    for r in range(X.shape[1]):
-        q = lo + r
-        if acc[q, 1] != 0.0:
+    deg = 180.0 / math.pi
+    kf = float(k)
+    L = X.shape[1]
+    for r in range(L):
+        AL[r] = elbow_from_motor(X[0, r], geo)
+    if w >= 0:
+        wa, wd, wt = wtab[w, 0], wtab[w, 1], wtab[w, 2]
+    else:
+        wa, wd, wt = 0.0, 0.0, 0.0
+    for r in range(L):
+        if AC[1, r] != 0.0:
             continue
         if not alive[r]:
-            acc[q, 1] = 1.0
+            AC[1, r] = 1.0
             continue
         th = X[0, r]
         om = X[1, r]
         u = Uo[r]
-        alpha = elbow_from_motor(th, geo)
+        alpha = AL[r]
         if not (
             math.isfinite(th)
             and math.isfinite(alpha)
@@ -184,41 +219,42 @@ def accumulate_lanes(
             and th >= th_lo
             and th <= th_hi
         ):
-            acc[q, 1] = 1.0
+            AC[1, r] = 1.0
             continue
-        acc[q, 0] += 1.0
+        AC[0, r] += 1.0
         e = theta_ref - th
-        acc[q, 2] = max(acc[q, 2], abs(e))
-        acc[q, 3] += e * e
-        ea = (aref - alpha) * (180.0 / math.pi)
-        acc[q, 4] = max(acc[q, 4], abs(ea))
-        acc[q, 5] += ea * ea
+        AC[2, r] = max(AC[2, r], abs(e))
+        AC[3, r] += e * e
+        ea = (aref - alpha) * deg
+        AC[4, r] = max(AC[4, r], abs(ea))
+        AC[5, r] += ea * ea
         if late:
-            acc[q, 6] = max(acc[q, 6], abs(ea))
+            AC[6, r] = max(AC[6, r], abs(ea))
         if w >= 0:
-            d = wtab[w, 1]
-            acc[q, 7] = max(acc[q, 7], ((alpha - wtab[w, 0]) * d) * (180.0 / math.pi))
-            acc[q, 8] = max(acc[q, 8], (th - wtab[w, 2]) * d)
-        acc[q, 9] = max(acc[q, 9], abs(u))
-        acc[q, 10] += u * u
+            AC[7, r] = max(AC[7, r], ((alpha - wa) * wd) * deg)
+            AC[8, r] = max(AC[8, r], (th - wt) * wd)
+        AC[9, r] = max(AC[9, r], abs(u))
+        AC[10, r] += u * u
         if abs(Vo[r]) > sat:
-            acc[q, 11] += 1.0
-        J, Ja, _ = pose_terms(th, c0, rho, i2rho, l0, R, iR, cpsi, spsi)
+            AC[11, r] += 1.0
+        # J and dJ/dalpha of this state, as the plant's forces evaluated them
+        J = F[4 * nd, r]
+        Ja = F[4 * nd + 2, r]
         dalpha = om / J
-        acc[q, 12] = max(acc[q, 12], abs(dalpha))
-        acc[q, 13] = max(acc[q, 13], abs(om))
+        AC[12, r] = max(AC[12, r], abs(dalpha))
+        AC[13, r] = max(AC[13, r], abs(om))
         dda = (A[0, r] - Ja * dalpha**2) / J
-        if late and acc[q, 0] > 1.0:
-            jerk = ((dda - acc[q, 16]) * (180.0 / math.pi)) / dt
-            acc[q, 14] += jerk * jerk
-            acc[q, 15] += 1.0
-        acc[q, 16] = dda
-        acc[q, 17] = min(acc[q, 17], A[1, r])
-        if acc[q, 18] < 0.0 and abs(ea) > lost:
-            acc[q, 18] = k
-        acc[q, 19] = min(acc[q, 19], th)
-        acc[q, 20] = max(acc[q, 20], th)
-        acc[q, 21] += A[2, r] * A[3, r]
+        if late and AC[0, r] > 1.0:
+            jerk = ((dda - AC[16, r]) * deg) / dt
+            AC[14, r] += jerk * jerk
+            AC[15, r] += 1.0
+        AC[16, r] = dda
+        AC[17, r] = min(AC[17, r], A[1, r])
+        if AC[18, r] < 0.0 and abs(ea) > lost:
+            AC[18, r] = kf
+        AC[19, r] = min(AC[19, r], th)
+        AC[20, r] = max(AC[20, r], th)
+        AC[21, r] += A[2, r] * A[3, r]
 
 
 def finish(
