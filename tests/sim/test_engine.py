@@ -101,8 +101,9 @@ def test_a_batch_equals_single_runs_bit_for_bit(model, setup):
 
 
 def test_a_large_batch_with_imperfections_equals_its_single_run_bit_for_bit(model, setup):
-    # 10 rows: two chunks of 5 on two cores, so the rows run through the vectorised
-    # loops (a vector body and its remainder); a single run takes the row-by-row path.
+    # 10 rows: one chunk (under 2 x MIN_ROWS_PER_THREAD), so the rows run through the
+    # vectorised loops (a vector body and its remainder); a single run takes the
+    # row-by-row path.
     # The encoder offset is drawn per row from the seed, so row 0 is the single run.
     traj, designs = setup
     ctrl = designs["lqr-bryson+ff"].controller
@@ -113,6 +114,27 @@ def test_a_large_batch_with_imperfections_equals_its_single_run_bit_for_bit(mode
     for name, sig in batch.signals.items():
         np.testing.assert_array_equal(sig[0], one.signals[name][0], err_msg=name)
     assert not np.array_equal(batch.signals["theta"][4], batch.signals["theta"][0])
+
+
+def test_a_batch_split_over_threads_equals_it_on_one_thread_bit_for_bit(model, setup):
+    # 70 rows: two threads of 35 (>= MIN_ROWS_PER_THREAD each) where two cores are, one
+    # thread under engine_thread_limit(1); the rows' results do not depend on the split
+    from cadel.sim.engine import MIN_ROWS_PER_THREAD, engine_thread_limit, engine_threads
+
+    traj, designs = setup
+    ctrl = designs["pid-spec+ff"].controller
+    loads = [model.with_load(mass_kg=m).load for m in np.linspace(1.1, 2.1, 70)]
+    opts = SimOptions(record_every=50, encoder_quantisation=True, measurement_delay_s=1e-3)
+    plant = NonlinearPlant(model, loads=loads)
+    split = simulate(ctrl, plant, traj, options=opts)
+    with engine_thread_limit(1):
+        assert engine_threads() == 1
+        one = simulate(ctrl, plant, traj, options=opts)
+    assert engine_threads() >= 1
+    assert len(loads) >= 2 * MIN_ROWS_PER_THREAD  # the split this test is about
+    for name, sig in split.signals.items():
+        np.testing.assert_array_equal(sig, one.signals[name], err_msg=name)
+    assert not np.array_equal(split.signals["theta"][69], split.signals["theta"][0])
 
 
 def test_a_large_batch_without_imperfections_equals_single_runs(model, setup):

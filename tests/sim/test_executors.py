@@ -28,6 +28,7 @@ import pytest
 from sim.dask_support import SAFETY_NET_S, within  # tests/ is on sys.path (its conftest.py)
 
 from cadel.errors import ConfigError
+from cadel.sim.engine import engine_threads
 from cadel.sim.executors import DaskExecutor, LocalExecutor, open_executor
 
 #: The longest a step may take before the test counts it as hung [s].
@@ -54,12 +55,17 @@ def range_length_for(duration_s: float) -> int:
     return max(10_000, int(length * duration_s / elapsed))
 
 
+def local_executor() -> LocalExecutor:
+    """Two chunks at a time whatever the cores (the default is one per core)."""
+    return LocalExecutor(workers=2)
+
+
 # --- the same results, in order -------------------------------------------------------
 
 
 @pytest.mark.parametrize("kind", ["local", "dask"])
 def test_results_come_back_in_item_order(kind: str, request: pytest.FixtureRequest) -> None:
-    executor = LocalExecutor() if kind == "local" else request.getfixturevalue("dask_executor")
+    executor = local_executor() if kind == "local" else request.getfixturevalue("dask_executor")
     # the first chunk is long, the others short: on two workers it finishes last
     spans = [range(range_length_for(0.3))] + [range(i, 1000 * i) for i in range(1, 40)]
     seen: list[tuple[int, int]] = []
@@ -72,7 +78,7 @@ def test_results_come_back_in_item_order(kind: str, request: pytest.FixtureReque
 
 @pytest.mark.parametrize("kind", ["local", "dask"])
 def test_stdlib_function_over_40_items(kind: str, request: pytest.FixtureRequest) -> None:
-    executor = LocalExecutor() if kind == "local" else request.getfixturevalue("dask_executor")
+    executor = local_executor() if kind == "local" else request.getfixturevalue("dask_executor")
     items = [float(i) for i in range(40)]
     seen: list[int] = []
     assert executor.map(math.sqrt, items, progress=lambda done, total: seen.append(done)) == [
@@ -86,7 +92,8 @@ def test_descriptions_and_worker_counts(dask_executor: DaskExecutor) -> None:
     local = open_executor()
     assert isinstance(local, LocalExecutor)
     assert local.description == f"local threads ({os.cpu_count()} cores)"
-    assert local.workers == 1
+    assert local.workers == engine_threads()
+    assert LocalExecutor(workers=1).workers == 1
     assert dask_executor.description == "dask LocalCluster, 2 workers"
     assert dask_executor.workers == 2
 
@@ -158,7 +165,7 @@ def test_a_chunk_that_kills_every_worker_is_given_up() -> None:
 
 @pytest.mark.parametrize("kind", ["local", "dask"])
 def test_a_failing_chunk_is_named_in_one_line(kind: str, request: pytest.FixtureRequest) -> None:
-    executor = LocalExecutor() if kind == "local" else request.getfixturevalue("dask_executor")
+    executor = local_executor() if kind == "local" else request.getfixturevalue("dask_executor")
     with pytest.raises(ConfigError) as info:
         executor.map(functools.partial(operator.truediv, 1.0), [1.0, 2.0, 0.0, 4.0])
     message = str(info.value)
@@ -167,6 +174,41 @@ def test_a_failing_chunk_is_named_in_one_line(kind: str, request: pytest.Fixture
     assert isinstance(info.value.__cause__, ZeroDivisionError)
     if kind == "dask":
         assert message.endswith("(after 2 retries)")
+
+
+def test_local_chunks_at_a_time_share_the_engine_threads() -> None:
+    # each chunk's batched runs get cores // workers threads, in its own thread
+    def threads_inside(_: int) -> tuple[int, str]:
+        return engine_threads(), threading.current_thread().name
+
+    cores = engine_threads()
+    for workers in (1, 2, 3):
+        seen = LocalExecutor(workers=workers).map(threads_inside, range(6))
+        assert {n for n, _ in seen} == {max(1, cores // workers)}
+        if workers > 1:
+            assert all(name.startswith("cadel-chunk") for _, name in seen)
+    assert engine_threads() == cores  # the limit stays inside the chunks
+
+
+def test_local_failure_names_the_first_failing_chunk_in_item_order() -> None:
+    # chunk 3 fails at once, chunk 1 after a while: the error is chunk 1's, the failure
+    # of an earlier chunk in item order, as one chunk at a time would report it
+    def task(i: int) -> int:
+        if i == 1:
+            time.sleep(0.2)
+            raise ValueError("late")
+        if i == 3:
+            raise ValueError("early")
+        return i
+
+    with pytest.raises(ConfigError, match=r"^chunk 1 \(of 0\.\.5\) failed: ValueError: late$"):
+        LocalExecutor(workers=2).map(task, range(6))
+
+
+@pytest.mark.parametrize("workers", [0, -1, 1.5, True, "2"])
+def test_local_workers_must_be_a_positive_integer(workers: Any) -> None:
+    with pytest.raises(ConfigError, match=r"^LocalExecutor workers must be an integer >= 1"):
+        LocalExecutor(workers=workers)
 
 
 @pytest.mark.parametrize(

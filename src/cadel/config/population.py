@@ -376,7 +376,7 @@ class PopulationSection(_Table):
     seed: StrictInt = Field(0, ge=0, le=2**64 - 1)
     #: Patients ``cadel simulate`` ranks the controllers over (the first rank_n draws of
     #: seed), 0..MAX_PATIENTS; 0 ranks on the nominal patient only.
-    rank_n: StrictInt = Field(50, ge=0, le=MAX_PATIENTS)
+    rank_n: StrictInt = Field(300, ge=0, le=MAX_PATIENTS)
     body_mass_kg: PatientValue = Distribution(
         dist="normal", mean=73.0, sd=12.0, min=45.0, max=120.0
     )
@@ -591,10 +591,10 @@ n = 300
 seed = 0
 # Patients `cadel simulate` ranks its controllers over (0-100000): the first rank_n
 # draws of seed, each controller judged by its 95th-percentile patient, the nominal
-# patient's table kept beside; 0 ranks on the nominal patient only.  50 (the 95th
-# percentile is then the third-worst patient) keep `cadel simulate` within about
-# 20-30 s more on two cores; `cadel study` runs the full population.
-rank_n = 50
+# patient's table kept beside; 0 ranks on the nominal patient only.  300, as n (the
+# 95th percentile is then the 15th-worst patient), add about 15 s to `cadel simulate`
+# on two cores (3010 cycle simulations); `cadel study` runs the full population.
+rank_n = 300
 # Body mass [kg]: mean 73 kg, the body of [patient]'s forearm (2.2 % of 73 kg = 1.6 kg,
 # Winter 2009); the sd of 12 kg and the bounds 45-120 kg are an assumed adult spread,
 # not from a table.

@@ -19,7 +19,10 @@ from __future__ import annotations
 
 import math
 import os
+import threading
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -463,15 +466,40 @@ def _result(
     )
 
 
+#: Fewest rows a thread of a batched run gets: below, the time loop's fixed cost per
+#: step (the controller's and the plant's per-step set-up, about 1 us) outweighs the
+#: rows, and one thread runs a batch faster than two (a 24-row batch of the default
+#: cycle: 0.11 s on one thread, 0.17 s on two, on this project's 2-core machine).
+MIN_ROWS_PER_THREAD = 32
+
+_LIMIT = threading.local()
+
+
+@contextmanager
+def engine_thread_limit(n: int) -> Iterator[None]:
+    """At most ``n`` engine threads for the batched runs of this thread, inside the block.
+
+    :class:`cadel.sim.executors.LocalExecutor` runs several chunks at a time, each on
+    ``cores // chunks`` threads (a row's result does not depend on its thread).
+    """
+    previous = getattr(_LIMIT, "n", None)
+    _LIMIT.n = max(1, int(n))
+    try:
+        yield
+    finally:
+        _LIMIT.n = previous
+
+
 def _run_chunks(kernel: Any, rows: int, args: tuple) -> None:
     """Run the compiled loop on chunks of rows, in parallel over the cores.
 
-    One chunk per core (at most :data:`MAX_LANES` rows each): the longer a chunk's loops
-    over rows, the less their overhead counts.  The kernel releases the GIL, so plain
-    threads run the chunks concurrently; each chunk writes only its own rows of the
-    record, and a row's result does not depend on its chunk.
+    One chunk per core (at most :data:`MAX_LANES` rows each, at least
+    :data:`MIN_ROWS_PER_THREAD` per thread): the longer a chunk's loops over rows, the
+    less their overhead counts.  The kernel releases the GIL, so plain threads run the
+    chunks concurrently; each chunk writes only its own rows of the record, and a row's
+    result does not depend on its chunk.
     """
-    workers = max(1, min(rows, engine_threads()))
+    workers = max(1, min(rows // MIN_ROWS_PER_THREAD, engine_threads()))
     size = min(MAX_LANES, -(-rows // workers))
     chunks = [(lo, min(rows, lo + size)) for lo in range(0, rows, size)]
     if len(chunks) == 1:
@@ -485,7 +513,7 @@ def _run_chunks(kernel: Any, rows: int, args: tuple) -> None:
 def engine_threads() -> int:
     """Threads of a batched run: the cores, or ``CADEL_ENGINE_THREADS`` when set (a Dask
     worker with one thread per process sets it to 1, so that its processes do not
-    oversubscribe the cores)."""
+    oversubscribe the cores); at most the :func:`engine_thread_limit` of this thread."""
     env = os.environ.get("CADEL_ENGINE_THREADS", "").strip()
     if env:
         try:
@@ -494,8 +522,10 @@ def engine_threads() -> int:
             n = 0
         if n < 1:
             raise ConfigError(f"CADEL_ENGINE_THREADS must be an integer >= 1, got {env!r}")
-        return n
-    return os.cpu_count() or 1
+    else:
+        n = os.cpu_count() or 1
+    limit = getattr(_LIMIT, "n", None)
+    return n if limit is None else min(n, limit)
 
 
 def _take(ref: MotorReference, idx: NDArray[np.int64]) -> MotorReference:

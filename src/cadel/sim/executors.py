@@ -181,18 +181,30 @@ class _ClosedOnExit:
 
 
 class LocalExecutor(_ClosedOnExit):
-    """Runs every chunk in this process, one after another, in order.
+    """Runs every chunk in this process, as many at a time as there are cores.
 
-    The default executor: no Dask process is started.  The engine inside each chunk
-    already parallelises its rows over the cores with threads, so one chunk at a time
-    keeps every core busy.
+    The default executor: no Dask process is started.  ``workers`` chunks run at the
+    same time, each in a thread of this process whose batched engine runs get
+    ``cores // workers`` threads (:func:`cadel.sim.engine.engine_thread_limit`; the
+    compiled loop releases the GIL).  Two chunks of one thread each beat one chunk of
+    two threads after another: a population's chunks are small (one cable anchor's
+    patients each), and a batch of a few dozen rows runs faster on one thread than on
+    two; the linear analysis of one chunk (Python, holding the GIL) also runs while
+    another simulates.  A row's result does not depend on the threads: the results are
+    those of one chunk at a time, bit for bit, in task order.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Chunks at a time (>= 1); default the engine's threads
+        (:func:`cadel.sim.engine.engine_threads`: the cores, or ``CADEL_ENGINE_THREADS``).
 
     Attributes
     ----------
     description : str
         ``"local threads (N cores)"``.
     workers : int
-        Chunks run at the same time: 1.
+        Chunks run at the same time.
     events : list of str
         Always empty (nothing here can be lost).
 
@@ -203,24 +215,32 @@ class LocalExecutor(_ClosedOnExit):
     [6, 24]
     """
 
-    def __init__(self) -> None:
+    def __init__(self, workers: int | None = None) -> None:
+        from cadel.sim.engine import engine_threads
+
+        threads = engine_threads()
+        if workers is None:
+            workers = threads
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ConfigError(f"LocalExecutor workers must be an integer >= 1, got {workers!r}")
         self.description = f"local threads ({os.cpu_count() or 1} cores)"
-        self.workers = 1
+        self.workers = workers
+        self._engine_threads = max(1, threads // workers)
         self.events: list[str] = []
 
     def map(
         self, fn: Callable[[T], R], items: Iterable[T], *, progress: Progress | None = None
     ) -> list[R]:
-        """Run ``fn`` on each item in turn.
+        """Run ``fn`` on every item, ``workers`` at a time, and gather in item order.
 
         Parameters
         ----------
         fn : callable
-            ``fn(item) -> result``.
+            ``fn(item) -> result``; called from this executor's threads.
         items : iterable
             The chunk tasks.
         progress : callable, optional
-            ``progress(done, total)`` after each chunk.
+            ``progress(done, total)`` after each chunk, in item order.
 
         Returns
         -------
@@ -230,18 +250,42 @@ class LocalExecutor(_ClosedOnExit):
         Raises
         ------
         ConfigError
-            If ``fn`` raises on a chunk: names the chunk and the cause (the original
-            exception is its ``__cause__``).
+            If ``fn`` raises on a chunk: names the first such chunk in item order and
+            the cause (the original exception is its ``__cause__``); the chunks not yet
+            started are cancelled.
         """
+        from cadel.sim.engine import engine_thread_limit
+
         tasks = list(items)
+        threads = self._engine_threads
+
+        def run(task: T) -> R:
+            with engine_thread_limit(threads):
+                return fn(task)
+
         results: list[R] = []
-        for index, task in enumerate(tasks):
-            try:
-                results.append(fn(task))
-            except Exception as exc:
-                raise _chunk_failed(index, len(tasks), _cause(exc)) from exc
-            if progress is not None:
-                progress(index + 1, len(tasks))
+        if self.workers == 1 or len(tasks) <= 1:
+            for index, task in enumerate(tasks):
+                try:
+                    results.append(run(task))
+                except Exception as exc:
+                    raise _chunk_failed(index, len(tasks), _cause(exc)) from exc
+                if progress is not None:
+                    progress(index + 1, len(tasks))
+            return results
+        pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="cadel-chunk")
+        try:
+            futures = [pool.submit(run, task) for task in tasks]
+            for index, future in enumerate(futures):
+                try:
+                    results.append(future.result())
+                except Exception as exc:
+                    raise _chunk_failed(index, len(tasks), _cause(exc)) from exc
+                if progress is not None:
+                    progress(index + 1, len(tasks))
+        finally:
+            # on an error or Ctrl-C: no new chunk starts; the running ones end their batch
+            pool.shutdown(wait=True, cancel_futures=True)
         return results
 
     def close(self) -> None:
