@@ -24,8 +24,10 @@ ChunkTask`: one anchor group's patients, at most ``--chunk-rows``).
    ``--repeat`` runs each.  Also printed: the study's set-up before its chunks (the
    designs, the nominal patient's recorded run, building the tasks).
 2. The whole study, ``run_study``:
-     * "streamed, local threads": ``executor=None`` (the chunks in this process, the
-       engine's threads over the cores);
+     * "sims only": every chunk's ``simulate_metrics`` on the study's LocalExecutor,
+       without the linear analysis (the simulations of the study alone);
+     * "streamed, local threads": ``executor=None`` (the chunks in this process, as
+       many at a time as cores, each on its share of the engine's threads);
      * "streamed, dask LocalCluster": ``executor=DaskExecutor(local_workers=N)``; the
        cluster's start and its workers' first chunk (imports, the compiled kernels
        read from their cache) are timed apart, before the study.
@@ -53,7 +55,7 @@ from threadpoolctl import threadpool_limits
 from cadel.config import Scenario, load_scenario
 from cadel.model import NonlinearPlant
 from cadel.sim.engine import simulate, simulate_metrics
-from cadel.sim.executors import DaskExecutor
+from cadel.sim.executors import DaskExecutor, LocalExecutor
 from cadel.sim.metrics import run_metrics
 from cadel.sim.population import Population, sample_population
 from cadel.sim.population_study import DEFAULT_CHUNK_ROWS, ChunkTask, run_chunk_task, run_study
@@ -282,11 +284,21 @@ def main() -> None:
 
     # --- 2. the whole study: local threads, then a dask LocalCluster --------------------
     print()
+    with threadpool_limits(limits=1, user_api="blas"):
+        t0 = time.perf_counter()
+        LocalExecutor().map(streamed_metrics, tasks)
+        t_sims = time.perf_counter() - t0
+    n_sims = n_valid * len(names)
+    print(
+        f"sims only  every chunk's simulate_metrics, no linear analysis, on the study's "
+        f"LocalExecutor: {t_sims:8.2f} s, {n_sims} cycle simulations = {n_sims / t_sims:7.1f}/s"
+    )
     local = run_study(sc, population=pop, names=names, chunk_rows=args.chunk_rows)
     print(
         f"streamed   run_study, {local.executor}: {local.wall_time_s:8.2f} s, "
         f"{local.n_simulations} cycle simulations = "
-        f"{local.n_simulations / local.wall_time_s:7.1f}/s ({local.chunks} chunks)"
+        f"{local.n_simulations / local.wall_time_s:7.1f}/s ({local.chunks} chunks; the "
+        f"simulations alone {t_sims / local.wall_time_s:.0%} of it)"
     )
     t0 = time.perf_counter()
     with DaskExecutor(local_workers=args.dask_workers, connect_timeout_s=120.0) as dx:

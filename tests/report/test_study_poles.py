@@ -204,3 +204,36 @@ def test_the_pole_sample_of_a_large_study_is_bounded_and_keeps_the_worst(study):
     assert worst <= set(picked)
     small = replace(study, population=replace(pop, patients=pop.patients[:150]), rows=rows[:150])
     assert _pole_sample_rows(small, "real") == tuple(range(150))
+
+
+def test_a_negative_gain_margin_is_ranked_by_its_size(study):
+    """python-control's gain margin is negative when the nearest phase crossover is a
+    gain reduction (a conditionally stable loop): -7 dB is 7 dB from instability, so the
+    least robust patient is the one nearest 0 dB either way (here +2.5 dB), not the most
+    negative one."""
+    from cadel.report.study import _robustness
+    from cadel.sim.population_study import summarise
+
+    gms = [-7.09, 2.5, -3.0, 12.0]
+    rows = [
+        r | {"gain_margin_db": g, "gain_margin_abs_db": abs(g), "phase_margin_deg": 40.0 + i}
+        for i, (r, g) in enumerate(zip(study.rows, gms, strict=True))
+    ]
+    big = replace(study, rows=rows)
+    (rob,) = _robustness(big)
+    assert rob["gain_margin_abs_db_worst"] == 2.5
+    assert rob["gain_margin_abs_db_patient"] == rows[1]["index"]
+    (summ,) = [s for s in summarise(big) if s["controller"] == "pid-spec"]
+    # the lower percentile of the sizes (the worse side of a margin): 5th of |GM| by numpy
+    expected = float(np.percentile(np.abs(gms), 5.0))
+    assert summ["gain_margin_abs_db_p95"] == pytest.approx(expected, rel=1e-12)
+
+
+def test_study_rows_carry_the_signed_gain_margin_and_its_size():
+    sc = load_scenario(overrides=SHORT)
+    res = run_study(
+        sc, population=sample_population(sc, n=2), names=["lqr-bryson+ff"], with_margins=True
+    )
+    for r in res.rows:
+        assert math.isfinite(r["gain_margin_db"])
+        assert r["gain_margin_abs_db"] == abs(r["gain_margin_db"])

@@ -282,7 +282,7 @@ def _margin_figure(result: StudyResult, setting: str, figs: Path) -> tuple[str, 
     for ax, (key, label, unit) in zip(
         axes,
         (
-            ("gain_margin_db", "gain margin [dB]", "dB"),
+            ("gain_margin_abs_db", "gain margin, either way: |GM| [dB]", "dB"),
             ("phase_margin_deg", "phase margin [deg]", "°"),
         ),
         strict=True,
@@ -329,7 +329,7 @@ def _margin_figure(result: StudyResult, setting: str, figs: Path) -> tuple[str, 
 _ROBUSTNESS_KEYS: tuple[tuple[str, bool], ...] = (
     ("spectral_radius", False),
     ("min_damping", True),
-    ("gain_margin_db", True),
+    ("gain_margin_abs_db", True),
     ("phase_margin_deg", True),
 )
 
@@ -394,7 +394,7 @@ def write_study(out: Path, result: StudyResult) -> dict[str, Any]:
     # spectral radius, and (with margins) the smallest gain and phase margins
     robust = ["spectral_radius"]
     if any(math.isfinite(float(r.get("phase_margin_deg", math.nan))) for r in result.rows):
-        robust += ["gain_margin_db", "phase_margin_deg"]
+        robust += ["gain_margin_abs_db", "phase_margin_deg"]
     least_robust = [w for key in robust for w in worst_patients(result, key, count=1)]
     pop = result.population
     refused = [

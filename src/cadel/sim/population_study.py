@@ -78,11 +78,14 @@ SUMMARY_METRICS: tuple[str, ...] = (
     "peak_speed_elbow_deg_s",
     "spectral_radius",
     "min_damping",
-    "gain_margin_db",
+    "gain_margin_abs_db",
     "phase_margin_deg",
 )
+# the gain margin by its size: python-control's gain_margin_db is negative when the
+# loop's nearest phase crossover is a gain *reduction* (a conditionally stable loop,
+# cadel.control.analysis.Margins), and -7 dB is then as far from instability as +7 dB
 _SMALLER_IS_WORSE = frozenset(
-    {"min_tension_n", "min_damping", "gain_margin_db", "phase_margin_deg"}
+    {"min_tension_n", "min_damping", "gain_margin_abs_db", "phase_margin_deg"}
 )
 
 #: Patients of one chunk at most (one engine call per controller; the metrics are
@@ -242,8 +245,10 @@ def _linear_figures(design: Any, lin: Any, delay: int, with_margins: bool) -> di
 
     The keys: ``sampled_stable``, ``spectral_radius`` (the dominant pole's ``|z|``),
     ``dominant_damping``, ``dominant_frequency_hz`` [Hz] and ``min_damping``
-    (:func:`_pole_figures`), ``gain_margin_db`` and ``phase_margin_deg`` (NaN without
-    ``with_margins``).  The poles themselves stay out of the rows (a tidy table): the
+    (:func:`_pole_figures`), ``gain_margin_db`` (python-control's, negative for a
+    conditionally stable loop whose nearest crossover is a gain reduction), its size
+    ``gain_margin_abs_db`` (what the summaries rank: the distance to instability either
+    way) and ``phase_margin_deg`` (NaN without ``with_margins``).  The poles themselves stay out of the rows (a tidy table): the
     report recomputes them for a bounded sample of patients (:func:`_sampled_poles`).
     """
     from cadel.control.analysis import margins, sampled_closed_loop, sampled_loop_transfer
@@ -258,6 +263,7 @@ def _linear_figures(design: Any, lin: Any, delay: int, with_margins: bool) -> di
         "spectral_radius": float(sl.spectral_radius),
         **_pole_figures(sl.poles, sl.dt_s),
         "gain_margin_db": gm,
+        "gain_margin_abs_db": abs(gm),
         "phase_margin_deg": pm,
     }
 
