@@ -205,6 +205,27 @@ def test_local_failure_names_the_first_failing_chunk_in_item_order() -> None:
         LocalExecutor(workers=2).map(task, range(6))
 
 
+def test_an_interrupt_between_local_chunks_cancels_the_rest_and_leaves_no_thread() -> None:
+    # Ctrl-C reaches the main thread while it gathers: here the progress callback (run
+    # there, after chunk 2 of 40) raises it; the chunks not started are cancelled, the
+    # running ones finish, and no thread of the executor is left
+    started: list[int] = []
+
+    def task(i: int) -> int:
+        started.append(i)
+        time.sleep(0.05)  # 40 chunks take 1 s on two threads: the interrupt comes first
+        return i
+
+    def progress(done: int, total: int) -> None:
+        if done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        LocalExecutor(workers=2).map(task, range(40), progress=progress)
+    assert len(started) < 40
+    assert not [t for t in threading.enumerate() if t.name.startswith("cadel-chunk")]
+
+
 @pytest.mark.parametrize("workers", [0, -1, 1.5, True, "2"])
 def test_local_workers_must_be_a_positive_integer(workers: Any) -> None:
     with pytest.raises(ConfigError, match=r"^LocalExecutor workers must be an integer >= 1"):

@@ -167,3 +167,37 @@ def test_a_bad_command_is_one_line_and_writes_nothing(args, expected, tmp_path, 
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and err[0].startswith(expected), err
     assert not out.exists()
+
+
+def test_ctrl_c_mid_study_stops_it_and_writes_nothing(tmp_path):
+    """SIGINT during a study: the command says "aborted" with status 130 and leaves no
+    output directory.  The signal is sent once the population line is printed (the
+    designs, then the chunks, follow it; the interrupt of the chunks themselves is
+    tests/sim/test_executors.py's); 2000 patients of the default 50 s cycle take far
+    longer than the interval, and a study that finished first would exit 0 and fail the
+    test, not pass it.  The 120 s limit is a safety net against a hang."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "study"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "cadel.cli.main", "study", "-n", "2000"]
+    cmd += ["--controllers", "pid-spec", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.startswith("population:"):
+                break
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "aborted" in err
+    assert "Traceback" not in err
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
