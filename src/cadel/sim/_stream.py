@@ -182,11 +182,17 @@ def accumulate_lanes(
     ``F`` (4 n_dof + 3, rows) the plant's forces of this state
     (:func:`cadel.model._kernels.forces_lanes`: the Jacobian ``J`` and ``dJ/dalpha`` are
     read there, not evaluated again), ``nd`` the plant's degrees of freedom; ``AL``
-    (rows,) scratch.
+    (2, rows) scratch.
 
-    The elbow angle's ``asin`` has a loop of its own.  A loop whose updates were all
-    selects on the covered mask (to let the compiler vectorise it) measured slower:
-    with 22 accumulator rows and 8 inputs the vectoriser gives up on the aliasing checks.
+    A first loop per row takes the elbow angle (``asin``: a library call, which keeps
+    that loop scalar) and whether the sample is covered.  Then each accumulator has a
+    short loop of its own whose update is a select on the covered mask: loops over two
+    or three arrays, which the compiler vectorises (one loop over all 22 accumulators
+    and 8 inputs it did not: too many aliasing checks), 2x less time than the one
+    branching loop.  The values are those of the branching form bit for bit: a sum adds
+    ``0.0`` (exact), a peak takes the max with ``0.0`` (the peaks start at 0 and never
+    fall below), a minimum the min with ``inf``.  The asin is about 9 ns of a row's
+    sample; the metrics all need the elbow angle, as ``metrics_from_signals`` defines it.
     """
     dt, umax, th_lo, th_hi, lost = sp[0], sp[1], sp[2], sp[3], sp[4]
     aref = sref[k, 0]
@@ -196,65 +202,85 @@ def accumulate_lanes(
     deg = 180.0 / math.pi
     kf = float(k)
     L = X.shape[1]
+    J0, Ja0 = 4 * nd, 4 * nd + 2
+    # 1. per row, scalar (asin is a library call): the elbow angle AL[0] and whether the
+    #    sample is covered, AL[1] = 1.0 (else 0.0; a row not covered once has ended)
     for r in range(L):
-        AL[r] = elbow_from_motor(X[0, r], geo)
-    if w >= 0:
-        wa, wd, wt = wtab[w, 0], wtab[w, 1], wtab[w, 2]
-    else:
-        wa, wd, wt = 0.0, 0.0, 0.0
-    for r in range(L):
-        if AC[1, r] != 0.0:
-            continue
-        if not alive[r]:
-            AC[1, r] = 1.0
-            continue
         th = X[0, r]
-        om = X[1, r]
-        u = Uo[r]
-        alpha = AL[r]
-        if not (
-            math.isfinite(th)
+        alpha = elbow_from_motor(th, geo)
+        AL[0, r] = alpha
+        ok = (
+            AC[1, r] == 0.0
+            and alive[r]
+            and math.isfinite(th)
             and math.isfinite(alpha)
-            and math.isfinite(u)
+            and math.isfinite(Uo[r])
             and th >= th_lo
             and th <= th_hi
-        ):
+        )
+        AL[1, r] = 1.0 if ok else 0.0
+        if not ok:
             AC[1, r] = 1.0
-            continue
-        AC[0, r] += 1.0
-        e = theta_ref - th
-        AC[2, r] = max(AC[2, r], abs(e))
+    # 2. one accumulator per loop, each update a select on the covered mask: short loops
+    #    over few arrays, which the compiler vectorises (one loop of all 22 it did not)
+    for r in range(L):
+        AC[0, r] += AL[1, r]
+    for r in range(L):
+        AC[2, r] = max(AC[2, r], abs(theta_ref - X[0, r]) if AL[1, r] != 0.0 else 0.0)
+    for r in range(L):
+        e = theta_ref - X[0, r] if AL[1, r] != 0.0 else 0.0
         AC[3, r] += e * e
-        ea = (aref - alpha) * deg
-        AC[4, r] = max(AC[4, r], abs(ea))
+    for r in range(L):
+        AC[4, r] = max(AC[4, r], abs((aref - AL[0, r]) * deg) if AL[1, r] != 0.0 else 0.0)
+    for r in range(L):
+        ea = (aref - AL[0, r]) * deg if AL[1, r] != 0.0 else 0.0
         AC[5, r] += ea * ea
-        if late:
-            AC[6, r] = max(AC[6, r], abs(ea))
-        if w >= 0:
-            AC[7, r] = max(AC[7, r], ((alpha - wa) * wd) * deg)
-            AC[8, r] = max(AC[8, r], (th - wt) * wd)
-        AC[9, r] = max(AC[9, r], abs(u))
+    if late:
+        for r in range(L):
+            AC[6, r] = max(AC[6, r], abs((aref - AL[0, r]) * deg) if AL[1, r] != 0.0 else 0.0)
+    if w >= 0:
+        wa, wd, wt = wtab[w, 0], wtab[w, 1], wtab[w, 2]
+        for r in range(L):
+            ov = ((AL[0, r] - wa) * wd) * deg
+            AC[7, r] = max(AC[7, r], ov if AL[1, r] != 0.0 else 0.0)
+        for r in range(L):
+            AC[8, r] = max(AC[8, r], (X[0, r] - wt) * wd if AL[1, r] != 0.0 else 0.0)
+    for r in range(L):
+        AC[9, r] = max(AC[9, r], abs(Uo[r]) if AL[1, r] != 0.0 else 0.0)
+    for r in range(L):
+        u = Uo[r] if AL[1, r] != 0.0 else 0.0
         AC[10, r] += u * u
-        if abs(Vo[r]) > sat:
-            AC[11, r] += 1.0
-        # J and dJ/dalpha of this state, as the plant's forces evaluated them
-        J = F[4 * nd, r]
-        Ja = F[4 * nd + 2, r]
-        dalpha = om / J
-        AC[12, r] = max(AC[12, r], abs(dalpha))
-        AC[13, r] = max(AC[13, r], abs(om))
-        dda = (A[0, r] - Ja * dalpha**2) / J
-        if late and AC[0, r] > 1.0:
-            jerk = ((dda - AC[16, r]) * deg) / dt
+    for r in range(L):
+        AC[11, r] += 1.0 if AL[1, r] != 0.0 and abs(Vo[r]) > sat else 0.0
+    # J and dJ/dalpha of this state, as the plant's forces evaluated them
+    for r in range(L):
+        AC[12, r] = max(AC[12, r], abs(X[1, r] / F[J0, r]) if AL[1, r] != 0.0 else 0.0)
+    for r in range(L):
+        AC[13, r] = max(AC[13, r], abs(X[1, r]) if AL[1, r] != 0.0 else 0.0)
+    for r in range(L):
+        lost_now = AL[1, r] != 0.0 and abs((aref - AL[0, r]) * deg) > lost
+        AC[18, r] = kf if lost_now and AC[18, r] < 0.0 else AC[18, r]
+    # the elbow acceleration into AL[0] (the angle is not read below)
+    for r in range(L):
+        dalpha = X[1, r] / F[J0, r]
+        AL[0, r] = (A[0, r] - F[Ja0, r] * dalpha**2) / F[J0, r]
+    if late:
+        for r in range(L):
+            jk = AL[1, r] != 0.0 and AC[0, r] > 1.0
+            jerk = ((AL[0, r] - AC[16, r]) * deg) / dt if jk else 0.0
             AC[14, r] += jerk * jerk
-            AC[15, r] += 1.0
-        AC[16, r] = dda
-        AC[17, r] = min(AC[17, r], A[1, r])
-        if AC[18, r] < 0.0 and abs(ea) > lost:
-            AC[18, r] = kf
-        AC[19, r] = min(AC[19, r], th)
-        AC[20, r] = max(AC[20, r], th)
-        AC[21, r] += A[2, r] * A[3, r]
+        for r in range(L):
+            AC[15, r] += 1.0 if AL[1, r] != 0.0 and AC[0, r] > 1.0 else 0.0
+    for r in range(L):
+        AC[16, r] = AL[0, r] if AL[1, r] != 0.0 else AC[16, r]
+    for r in range(L):
+        AC[17, r] = min(AC[17, r], A[1, r] if AL[1, r] != 0.0 else math.inf)
+    for r in range(L):
+        AC[19, r] = min(AC[19, r], X[0, r] if AL[1, r] != 0.0 else math.inf)
+    for r in range(L):
+        AC[20, r] = max(AC[20, r], X[0, r] if AL[1, r] != 0.0 else -math.inf)
+    for r in range(L):
+        AC[21, r] += A[2, r] * A[3, r] if AL[1, r] != 0.0 else 0.0
 
 
 def finish(

@@ -6,7 +6,7 @@ configure the device; each then meets every valid patient of the population
 (:func:`cadel.sim.population.build_population`), under each imperfection setting
 (``"real"``: the scenario's sensors and friction, ``"ideal"``:
 :func:`cadel.sim.imperfections.ideal_scenario`).  A patient group (one anchor: one
-cable geometry) is cut into chunks of at most ``chunk_rows`` rows, each one batched
+cable geometry) is cut into equal chunks of at most ``chunk_rows`` rows, each one batched
 engine call per controller; a patient's metrics are accumulated in the compiled loop
 (:func:`cadel.sim.engine.simulate_metrics`, the definitions of
 :func:`cadel.sim.metrics.run_metrics`, which the nominal rows use on their record).
@@ -533,8 +533,12 @@ def run_study(
             nominal_rows.append(nrow | _flags(nrow))
         for g in groups:
             gmodel = _with_friction(g.model, base_model)
-            for lo in range(0, len(g.rows), chunk_rows):
-                part = slice(lo, lo + chunk_rows)
+            # a group cut into equal chunks of at most chunk_rows (300 rows: 150 + 150,
+            # not 256 + 44: a batch's fixed cost per step weighs on a short chunk's rows)
+            n_parts = -(-len(g.rows) // chunk_rows)
+            size = -(-len(g.rows) // n_parts)
+            for lo in range(0, len(g.rows), size):
+                part = slice(lo, lo + size)
                 tasks.append(
                     ChunkTask(
                         index=len(tasks),
