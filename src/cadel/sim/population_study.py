@@ -534,7 +534,8 @@ def run_study(
         for g in groups:
             gmodel = _with_friction(g.model, base_model)
             # a group cut into equal chunks of at most chunk_rows (300 rows: 150 + 150,
-            # not 256 + 44: a batch's fixed cost per step weighs on a short chunk's rows)
+            # not 256 + 44): as many chunks, so the same fixed cost per step, but no short
+            # tail chunk, and chunks of like duration for the workers that share them
             n_parts = -(-len(g.rows) // chunk_rows)
             size = -(-len(g.rows) // n_parts)
             for lo in range(0, len(g.rows), size):
