@@ -229,11 +229,29 @@ def test_a_negative_gain_margin_is_ranked_by_its_size(study):
     assert summ["gain_margin_abs_db_p95"] == pytest.approx(expected, rel=1e-12)
 
 
-def test_study_rows_carry_the_signed_gain_margin_and_its_size():
+def test_the_gain_margin_size_is_python_controls_either_way():
+    """lqr-bryson+ff on the nominal patient is conditionally stable: python-control's
+    ``stability_margins`` of the same sampled loop gives a negative gain margin (-7.19 dB;
+    cadel's frequency grid -7.08 dB), and the row's size is its absolute value, within
+    the grid's 0.2 dB."""
+    import control as ct
+
+    from cadel.control.analysis import sampled_loop_transfer
+
     sc = load_scenario(overrides=SHORT)
     res = run_study(
         sc, population=sample_population(sc, n=2), names=["lqr-bryson+ff"], with_margins=True
     )
+    (nom,) = res.nominal
+    model = DeviceModel.from_scenario(sc)
+    (design,) = design_all(sc, model, ["lqr-bryson+ff"])
+    delay = measurement_delay_samples(
+        sc.simulation.measurement_delay_s, 1.0 / sc.simulation.controller_rate_hz
+    )
+    loop = sampled_loop_transfer(design.controller, model.linearise(), delay_samples=delay)
+    gm, *_ = ct.stability_margins(loop, method="frd")  # "best" picks it, with a warning
+    gm_db = 20.0 * math.log10(gm)
+    assert gm_db < 0.0 and nom["gain_margin_db"] < 0.0
+    assert nom["gain_margin_abs_db"] == pytest.approx(abs(gm_db), abs=0.2)
     for r in res.rows:
-        assert math.isfinite(r["gain_margin_db"])
-        assert r["gain_margin_abs_db"] == abs(r["gain_margin_db"])
+        assert r["gain_margin_abs_db"] == abs(r["gain_margin_db"]) > 0.0

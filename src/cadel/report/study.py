@@ -43,6 +43,7 @@ from cadel.sim.population_study import (
     SUMMARY_METRICS,
     StudyResult,
     _continuous_poles,
+    _damping_and_frequency,
     _sampled_poles,
     percentile_key,
     summarise,
@@ -209,10 +210,10 @@ def _pole_figure(result: StudyResult, setting: str, figs: Path) -> tuple[str, Pa
         for z in [*ps.poles[name], ps.nominal[name]]:
             s = _continuous_poles(z, dt)
             if np.isfinite(s).any():
-                zeta = -s.real / np.abs(s)
-                ok = np.isfinite(zeta)
+                damping, _ = _damping_and_frequency(s)
+                ok = np.isfinite(damping)
                 reach.append(abs(s[np.argmax(np.where(ok, np.abs(z), -1.0))]))
-                reach.append(abs(s[ok][np.argmin(zeta[ok])]))
+                reach.append(abs(s[ok][np.argmin(damping[ok])]))
     r_s = min(1.25 * max(reach, default=1.0), nyquist)
     for name in names:
         c, dt = colour[name], ps.dt_s[name]

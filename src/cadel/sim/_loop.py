@@ -242,7 +242,7 @@ def run_chunk(
             buf_om[q, r] = TH[r]
     # the streamed accumulators of the chunk's rows as lanes (written back at the end)
     AC = lanes_acc(acc, lo, L if stream else 0)
-    AL = np.empty((2, L))
+    AL = np.empty((4, L))
     _sampled_steps(
         X,
         XN,

@@ -182,7 +182,7 @@ def accumulate_lanes(
     ``F`` (4 n_dof + 3, rows) the plant's forces of this state
     (:func:`cadel.model._kernels.forces_lanes`: the Jacobian ``J`` and ``dJ/dalpha`` are
     read there, not evaluated again), ``nd`` the plant's degrees of freedom; ``AL``
-    (2, rows) scratch.
+    (4, rows) scratch (the elbow angle, the covered mask, the elbow error and speed).
 
     A first loop per row takes the elbow angle (``asin``: a library call, which keeps
     that loop scalar) and whether the sample is covered.  Then each accumulator has a
@@ -221,6 +221,11 @@ def accumulate_lanes(
         AL[1, r] = 1.0 if ok else 0.0
         if not ok:
             AC[1, r] = 1.0
+    # the elbow error [deg] into AL[2] and the elbow speed [rad/s] into AL[3], once
+    for r in range(L):
+        AL[2, r] = (aref - AL[0, r]) * deg
+    for r in range(L):
+        AL[3, r] = X[1, r] / F[J0, r]
     # 2. one accumulator per loop, each update a select on the covered mask: short loops
     #    over few arrays, which the compiler vectorises (one loop of all 22 it did not)
     for r in range(L):
@@ -231,13 +236,13 @@ def accumulate_lanes(
         e = theta_ref - X[0, r] if AL[1, r] != 0.0 else 0.0
         AC[3, r] += e * e
     for r in range(L):
-        AC[4, r] = max(AC[4, r], abs((aref - AL[0, r]) * deg) if AL[1, r] != 0.0 else 0.0)
+        AC[4, r] = max(AC[4, r], abs(AL[2, r]) if AL[1, r] != 0.0 else 0.0)
     for r in range(L):
-        ea = (aref - AL[0, r]) * deg if AL[1, r] != 0.0 else 0.0
+        ea = AL[2, r] if AL[1, r] != 0.0 else 0.0
         AC[5, r] += ea * ea
     if late:
         for r in range(L):
-            AC[6, r] = max(AC[6, r], abs((aref - AL[0, r]) * deg) if AL[1, r] != 0.0 else 0.0)
+            AC[6, r] = max(AC[6, r], abs(AL[2, r]) if AL[1, r] != 0.0 else 0.0)
     if w >= 0:
         wa, wd, wt = wtab[w, 0], wtab[w, 1], wtab[w, 2]
         for r in range(L):
@@ -254,16 +259,15 @@ def accumulate_lanes(
         AC[11, r] += 1.0 if AL[1, r] != 0.0 and abs(Vo[r]) > sat else 0.0
     # J and dJ/dalpha of this state, as the plant's forces evaluated them
     for r in range(L):
-        AC[12, r] = max(AC[12, r], abs(X[1, r] / F[J0, r]) if AL[1, r] != 0.0 else 0.0)
+        AC[12, r] = max(AC[12, r], abs(AL[3, r]) if AL[1, r] != 0.0 else 0.0)
     for r in range(L):
         AC[13, r] = max(AC[13, r], abs(X[1, r]) if AL[1, r] != 0.0 else 0.0)
     for r in range(L):
-        lost_now = AL[1, r] != 0.0 and abs((aref - AL[0, r]) * deg) > lost
+        lost_now = AL[1, r] != 0.0 and abs(AL[2, r]) > lost
         AC[18, r] = kf if lost_now and AC[18, r] < 0.0 else AC[18, r]
     # the elbow acceleration into AL[0] (the angle is not read below)
     for r in range(L):
-        dalpha = X[1, r] / F[J0, r]
-        AL[0, r] = (A[0, r] - F[Ja0, r] * dalpha**2) / F[J0, r]
+        AL[0, r] = (A[0, r] - F[Ja0, r] * AL[3, r] ** 2) / F[J0, r]
     if late:
         for r in range(L):
             jk = AL[1, r] != 0.0 and AC[0, r] > 1.0

@@ -84,6 +84,7 @@ import uuid
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
+from functools import partial
 from types import ModuleType, TracebackType
 from typing import TYPE_CHECKING, Any, Protocol, Self, TypeVar
 
@@ -264,28 +265,24 @@ class LocalExecutor(_ClosedOnExit):
                 return fn(task)
 
         results: list[R] = []
-        if self.workers == 1 or len(tasks) <= 1:
-            for index, task in enumerate(tasks):
-                try:
-                    results.append(run(task))
-                except Exception as exc:
-                    raise _chunk_failed(index, len(tasks), _cause(exc)) from exc
-                if progress is not None:
-                    progress(index + 1, len(tasks))
-            return results
-        pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="cadel-chunk")
+        pool = None
+        if self.workers == 1 or len(tasks) <= 1:  # in this thread, one after another
+            outcomes: Iterable[Callable[[], R]] = (partial(run, task) for task in tasks)
+        else:
+            pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="cadel-chunk")
+            outcomes = [pool.submit(run, task).result for task in tasks]
         try:
-            futures = [pool.submit(run, task) for task in tasks]
-            for index, future in enumerate(futures):
+            for index, outcome in enumerate(outcomes):
                 try:
-                    results.append(future.result())
+                    results.append(outcome())
                 except Exception as exc:
                     raise _chunk_failed(index, len(tasks), _cause(exc)) from exc
                 if progress is not None:
                     progress(index + 1, len(tasks))
         finally:
-            # on an error or Ctrl-C: no new chunk starts; the running ones end their batch
-            pool.shutdown(wait=True, cancel_futures=True)
+            if pool is not None:
+                # on an error or Ctrl-C no new chunk starts; the running ones end their batch
+                pool.shutdown(wait=True, cancel_futures=True)
         return results
 
     def close(self) -> None:

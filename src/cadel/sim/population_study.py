@@ -248,8 +248,9 @@ def _linear_figures(design: Any, lin: Any, delay: int, with_margins: bool) -> di
     (:func:`_pole_figures`), ``gain_margin_db`` (python-control's, negative for a
     conditionally stable loop whose nearest crossover is a gain reduction), its size
     ``gain_margin_abs_db`` (what the summaries rank: the distance to instability either
-    way) and ``phase_margin_deg`` (NaN without ``with_margins``).  The poles themselves stay out of the rows (a tidy table): the
-    report recomputes them for a bounded sample of patients (:func:`_sampled_poles`).
+    way) and ``phase_margin_deg`` (NaN without ``with_margins``).  The poles themselves
+    stay out of the rows (a tidy table): the report recomputes them for a bounded
+    sample of patients (:func:`_sampled_poles`).
     """
     from cadel.control.analysis import margins, sampled_closed_loop, sampled_loop_transfer
 
