@@ -67,7 +67,7 @@ def test_the_command_group_lists_names_without_importing_the_commands():
         "from cadel.cli.main import cli\n"
         "names = sorted(cli.commands)\n"
         "assert names == ['calibrate', 'config', 'design', 'emulate', 'identify', 'log', 'plan',"
-        " 'report', 'run', 'sensors', 'servo', 'simulate', 'study'], names"
+        " 'report', 'run', 'sensors', 'servo', 'simulate', 'study', 'view'], names"
     )
     loaded = _modules_after(code)
     assert not [m for m in loaded if m.endswith("_cmd")]

@@ -32,8 +32,9 @@ def test_stop_from_the_view_ends_the_motion_through_the_controlled_stop(tmp_path
     orig = view.control.stop
 
     def stop_and_note() -> None:  # the period the session was in when the click arrived
-        _, rows, _ = view.feed.since(0)
-        clicked.append(int(rows[-1][view.feed.fields.index("period") + 1]))
+        row = view.feed.last_row
+        assert row is not None
+        clicked.append(int(row[view.feed.columns.index("period")]))
         orig()
 
     view.control.stop = stop_and_note

@@ -36,6 +36,7 @@ _COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("cadel.cli.report_cmd", "report"),
     "identify": ("cadel.cli.identify_cmd", "identify"),
     "sensors": ("cadel.cli.sensors_cmd", "sensors"),
+    "view": ("cadel.cli.view_cmd", "view"),
 }
 
 

@@ -118,8 +118,9 @@ EXPERIMENT_NAMES = (
     "live_view",
     is_flag=True,
     help="Serve the live view while the session runs: a local web page (the URL with its "
-    "token is printed) with the elbow angle, tracking error, PWM, phase and the Stop and "
-    "Torque off buttons (needs pip install 'cadel[view]').",
+    "token is printed) with the elbow angle, tracking error, PWM, cable tension, EMG, each "
+    "safety monitor's margin, the phase and the Stop and Torque off buttons (needs pip "
+    "install 'cadel[view]'). 'cadel view LOG' replays a log on the same page.",
 )
 @click.option(
     "--view-host",

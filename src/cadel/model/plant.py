@@ -61,6 +61,7 @@ from cadel.model.motor import (
     FrictionParams,
     MotorParams,
     friction_law,
+    friction_torque,
     present_load_fraction,
 )
 from cadel.units import GAIN_DIVISORS, deg_to_rad, rpm_to_rad_s
@@ -303,6 +304,63 @@ class DeviceModel:
         (:func:`cadel.model.motor.present_load_fraction`, where the scaling is cited).
         """
         return present_load_fraction(motor_torque_nm, self.stall_torque_nm(supply_voltage_v))
+
+    def cable_tension_from_load(
+        self,
+        load_fraction: ArrayLike,
+        supply_voltage_v: ArrayLike,
+        motor_speed_rad_s: ArrayLike,
+        elbow_angle_rad: ArrayLike = math.nan,
+        motor_accel_rad_s2: ArrayLike = 0.0,
+    ) -> FloatArray:
+        """Each cable's tension inferred from its servo's Present Load [N].
+
+        The shaft balance of :meth:`NonlinearPlant.outputs` (module docstring,
+        ``R T_i = k_t i_i - F_m theta' + tau_f(theta') - I_m theta''``) with the motor
+        torque read back from Present Load, ``k_t i = load x`` :meth:`stall_torque_nm` at
+        the present supply (the inverse of :meth:`present_load`).  No acceleration is
+        measured: give the shaft's (a filtered derivative of Present Velocity, or the
+        reference's); the rotor's ``I_m theta''`` is about 1.5 N of tension RMS on the
+        default 4.5 s cycle, so leaving it out (0) is a quasi-static estimate, off by that
+        much while the arm accelerates.  The friction is the
+        model's law (:attr:`friction`), with BAM's gearbox torque taken against the
+        forearm's share at ``elbow_angle_rad``.  A value at or below
+        :attr:`pretension_n` means that cable is slack or about to be.  What the servo
+        reports is an inference from its output stage (``xl430-protocol2.md`` §1), so this
+        is an estimate, to 0.1 % of the stall torque over the pulley radius.
+
+        Parameters
+        ----------
+        load_fraction : array_like, shape (n,) or (rows, n)
+            Present Load of each servo as a signed fraction of full scale (-1 .. 1).
+        supply_voltage_v : array_like, broadcast with ``load_fraction``
+            Present Input Voltage [V].
+        motor_speed_rad_s : array_like, broadcast with ``load_fraction``
+            Output-shaft speed [rad/s].
+        elbow_angle_rad : float or array_like, broadcast with ``load_fraction``
+            The elbow angle [rad] (NaN: not known; only the load-dependent friction laws
+            read it).
+        motor_accel_rad_s2 : array_like, broadcast with ``load_fraction``
+            Output-shaft acceleration [rad/s^2] (0: quasi-static).
+
+        Returns
+        -------
+        ndarray, the broadcast shape [N]
+        """
+        frac, v, w, acc = np.broadcast_arrays(
+            np.asarray(load_fraction, dtype=float),
+            np.asarray(supply_voltage_v, dtype=float),
+            np.asarray(motor_speed_rad_s, dtype=float),
+            np.asarray(motor_accel_rad_s2, dtype=float),
+        )
+        stall = np.asarray(self.motor.stall_torque_nm(1.0) * self.driver.gain) * v
+        tau_m = frac * stall
+        a = np.asarray(elbow_angle_rad, dtype=float)
+        known = np.isfinite(a)
+        tau_e = np.where(known, self.motor_load_torque(np.where(known, a, 0.0)), 0.0)
+        tau_f = friction_torque(w, np.abs(tau_m - tau_e), self.friction)
+        load = tau_m - self.motor.friction_nm_s_per_rad * w + tau_f - self.motor.inertia_kg_m2 * acc
+        return np.asarray(load / self.geometry.pulley_radius_m, dtype=float)
 
     # -- static relations ------------------------------------------------------------
     def reflected_inertia(self, elbow_angle_rad: ArrayLike) -> FloatArray:

@@ -1,101 +1,233 @@
 """What the live view shows, fed by the session log as it is written, never blocking it.
 
 :class:`ViewFeed` is a :class:`~cadel.hardware.log.LogWriter` listener (the hook ``cadel
-run --lsl`` uses too): for each row it keeps the signals the page plots, decimated to at
-most :data:`PAGE_RATE_HZ`, in a ring of fixed size, and the events (phases, monitor
-trips) in another.  The control loop's thread only appends under a short lock; the
-page's clients read copies of what is new for them (:meth:`ViewFeed.since`), so a slow,
-closed or stalled browser can delay nothing but its own reads, and on overflow the view
-drops its oldest samples (the log drops none).
+run --lsl`` uses too).  On the control loop's thread it does one thing: it appends the
+row or event to a bounded inbox (a ``deque`` append, atomic under the interpreter lock,
+no lock of the view's taken).  Everything else runs on the view's own thread
+(:meth:`ViewFeed.pump`, called by the server every :data:`PUMP_PERIOD_S`): the page's
+signals (:class:`~cadel.view.signals.RowDeriver`: the elbow angle per motor, the cable
+tension, each monitor's use of its limit, the EMG envelope, the loop's jitter),
+decimated to at most :data:`PAGE_RATE_HZ` into a ring of fixed size, and the events
+(phases, monitor trips) into another.  The page's clients read copies of what is new for
+them (:meth:`ViewFeed.since`), so a slow, closed or stalled browser delays nothing but its
+own reads.  On overflow the view drops (the inbox's oldest entries, the ring's oldest
+rows, counted in :attr:`ViewFeed.dropped`); the log drops nothing.
 """
 
 from __future__ import annotations
 
-import math
 import threading
 from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["PAGE_RATE_HZ", "ViewFeed"]
+from cadel.view.signals import RowDeriver, ViewContext
+
+__all__ = ["PAGE_RATE_HZ", "PUMP_PERIOD_S", "RING_ROWS", "ViewFeed"]
 
 #: The most rows a second the page receives (a 500 Hz session is decimated by 10).
 PAGE_RATE_HZ = 50.0
 #: The rows the ring keeps (at PAGE_RATE_HZ: 2 minutes of history for a page that opens late).
 RING_ROWS = 6000
 RING_EVENTS = 1000
+#: The inbox between the loop's thread and the view's: 4 s at 1 kHz.
+INBOX = 4000
+#: How often the view's thread drains the inbox [s].
+PUMP_PERIOD_S = 0.05
 
 
 class ViewFeed:
-    """The signals and events of a running session, for the page (thread-safe).
+    """The signals and events of a session, for the page (thread-safe).
 
     Parameters
     ----------
-    columns : sequence of str
-        The log's row columns.
+    context : ViewContext or sequence of str
+        What the log's header says of the session (:class:`ViewContext`); or, for a
+        bare feed, the log's row columns (then ``dt_s`` and ``n_motors`` are needed).
     dt_s : float
-        The control period [s].
+        The control period [s] (with a sequence of columns).
     n_motors : int
+        (with a sequence of columns).
+    ring_rows : int
+        The page rows kept (:data:`RING_ROWS`; a replay keeps its whole log).
+    page_rate_hz : float
     """
 
-    def __init__(self, columns: Sequence[str], dt_s: float, n_motors: int) -> None:
-        self.columns = tuple(columns)
-        self.n_motors = int(n_motors)
-        self.every = max(1, int(round(1.0 / (dt_s * PAGE_RATE_HZ))))
-        want = [
-            "host_time_s",
-            "t_ref_s",
-            "alpha_ref_rad",
-            "alpha_rad",
-            "cycle",
-            "period",
-            "loop_period_s",
-        ]
-        for k in range(1, self.n_motors + 1):
-            want += [f"pwm_duty_{k}", f"voltage_v_{k}", f"theta_rad_{k}"]
-        self.fields = tuple(c for c in want if c in self.columns)
-        self._idx = [self.columns.index(c) for c in self.fields]
-        self._phase_idx = self.columns.index("phase") if "phase" in self.columns else None
+    def __init__(
+        self,
+        context: ViewContext | Sequence[str],
+        dt_s: float | None = None,
+        n_motors: int | None = None,
+        *,
+        ring_rows: int = RING_ROWS,
+        page_rate_hz: float = PAGE_RATE_HZ,
+    ) -> None:
+        if not isinstance(context, ViewContext):
+            if dt_s is None or n_motors is None:
+                raise TypeError("ViewFeed(columns, dt_s, n_motors) needs dt_s and n_motors")
+            context = ViewContext(tuple(context), float(dt_s), int(n_motors))
+        self.page_rate_hz = float(page_rate_hz)
+        self._inbox: deque[tuple[str, Any]] = deque(maxlen=INBOX)
         self._lock = threading.Lock()
-        self._rows: deque[tuple[int, list[Any]]] = deque(maxlen=RING_ROWS)
+        self._rows: deque[tuple[int, list[Any]]] = deque(maxlen=ring_rows)
         self._events: deque[tuple[int, dict[str, Any]]] = deque(maxlen=RING_EVENTS)
         self._seq = 0
         self._n = 0
+        self._received = 0
+        self._taken = 0
         self.phase = ""
-        self.dropped_rows = 0
+        self.phase_info: dict[str, Any] = {}
+        self.dropped = {"inbox": 0, "ring": 0}
+        self.ended: dict[str, Any] | None = None
+        self.last_row: list[Any] | None = None
+        #: Merged into :meth:`status` (a replay's follower says how the log stands).
+        self.extra_status: dict[str, Any] = {}
+        self.set_context(context)
 
+    def set_context(self, context: ViewContext) -> None:
+        """What the page derives from (the runner's log header adds the sensors)."""
+        with self._lock:
+            self.context = context
+            self.columns = context.columns
+            self.n_motors = context.n_motors
+            self.every = max(1, int(round(1.0 / (context.dt_s * self.page_rate_hz))))
+            self.deriver = RowDeriver(context)
+            self.fields = ("phase", *self.deriver.fields)
+            self._phase_idx = self.columns.index("phase") if "phase" in self.columns else None
+            self._t_idx = (
+                self.columns.index("host_time_s") if "host_time_s" in self.columns else None
+            )
+
+    # -- the loop's thread: one append ------------------------------------------------
     def __call__(self, kind: str, payload: Any) -> None:
         """A :class:`~cadel.hardware.log.LogWriter` listener (the loop's thread)."""
+        self._received += 1
+        self._inbox.append((kind, payload))
         if kind == "row":
-            if self._phase_idx is not None:
-                self.phase = str(payload[self._phase_idx])
-            self._n += 1
-            if (self._n - 1) % self.every:
-                return
-            vals = [_num(payload[i]) for i in self._idx]
-            with self._lock:
-                self._seq += 1
-                if len(self._rows) == self._rows.maxlen:
-                    self.dropped_rows += 1
-                self._rows.append((self._seq, [self.phase, *vals]))
-            return
-        if payload.get("event") == "sensor":
-            return  # the sensor blocks stay in the log (a later view may plot envelopes)
+            self.last_row = payload  # the loop's newest row, as it was logged
+
+    # -- the view's thread ------------------------------------------------------------
+    def pump(self) -> int:
+        """Drain the inbox into the page's rows and events; the entries taken."""
         with self._lock:
+            return self._pump()
+
+    def _pump(self) -> int:
+        got: list[tuple[str, Any]] = []
+        pop = self._inbox.popleft
+        while True:
+            try:
+                got.append(pop())
+            except IndexError:
+                break
+        if not got:
+            return 0
+        self._taken += len(got)
+        self.dropped["inbox"] = self._received - self._taken - len(self._inbox)
+        batch: list[list[Any]] = []
+        for kind, payload in got:
+            if kind == "row":
+                batch.append(payload)
+                continue
+            self._rows_out(batch)
+            batch = []
+            self._event(payload)
+        self._rows_out(batch)
+        return len(got)
+
+    def _rows_out(self, batch: list[list[Any]]) -> None:
+        if not batch:
+            return
+        if self._phase_idx is not None:
+            ph = batch[-1][self._phase_idx]
+            if isinstance(ph, str):
+                self.phase = ph
+        phases = [r[self._phase_idx] if self._phase_idx is not None else "" for r in batch]
+        if self._t_idx is not None and self.phase_info.get("start_t_s") is None:
+            t0 = batch[0][self._t_idx]
+            if isinstance(t0, int | float):
+                self.phase_info["start_t_s"] = float(t0)
+        out = self.deriver.rows(batch, self.every, self._n)
+        kept = [i for i in range(len(batch)) if (self._n + i) % self.every == 0]
+        self._n += len(batch)
+        for i, vals in zip(kept, out, strict=True):
             self._seq += 1
-            self._events.append((self._seq, {k: v for k, v in payload.items() if k != "summary"}))
+            if len(self._rows) == self._rows.maxlen:
+                self.dropped["ring"] += 1
+            self._rows.append((self._seq, [str(phases[i]), *vals]))
+        if out and self._t_idx is not None:
+            t = batch[-1][self._t_idx]
+            if isinstance(t, int | float):
+                self.phase_info["t_s"] = float(t)
+
+    def _event(self, ev: dict[str, Any]) -> None:
+        name = ev.get("event")
+        if name == "sensor":
+            self.deriver.sensor_event(ev)
+            return  # the blocks stay in the log; the page gets their envelope
+        if name == "phase":
+            self.phase_info = {
+                "phase": ev.get("phase"),
+                "duration_s": ev.get("duration_s"),
+                "start_t_s": None,  # the next row's time
+                "seen_cycle": self.phase_info.get("seen_cycle", False)
+                or ev.get("phase") == "cycle",
+            }
+        if name == "end":
+            self.ended = {k: v for k, v in ev.items() if k != "summary"}
+        self._seq += 1
+        self._events.append((self._seq, {k: v for k, v in ev.items() if k != "summary"}))
+
+    def status(self) -> dict[str, Any]:
+        """The phase, its remaining and the session's planned remaining time [s], the
+        loop's jitter [ms], the gauges, and what the view dropped."""
+        info = self.phase_info
+        t, t0, dur = info.get("t_s"), info.get("start_t_s"), info.get("duration_s")
+        left = None
+        if isinstance(t, float) and isinstance(t0, float) and isinstance(dur, int | float):
+            left = max(0.0, t0 + float(dur) - t)
+        total = left
+        motion = self.context.summary.get("motion_duration_s")
+        if (
+            total is not None
+            and not info.get("seen_cycle")
+            and info.get("phase") in ("settle", "home")
+            and isinstance(motion, int | float)
+        ):
+            total += float(motion)  # the cycles are still ahead
+        return {
+            "phase": self.phase,
+            "phase_left_s": left,
+            "planned_left_s": total,
+            "jitter": self.deriver.jitter(),
+            "gauges": self.deriver.gauges,
+            "dropped": dict(self.dropped),
+            "ended": self.ended,
+            **self.extra_status,
+        }
 
     def since(self, seq: int) -> tuple[int, list[list[Any]], list[dict[str, Any]]]:
         """``(last, rows, events)`` newer than ``seq`` (copies; ``last`` for the next call)."""
         with self._lock:
-            rows = [r for s, r in self._rows if s > seq]
-            events = [e for s, e in self._events if s > seq]
-            return self._seq, rows, events
+            self._pump()
+            return self._seq, _newer(self._rows, seq), _newer(self._events, seq)
+
+    @property
+    def dropped_rows(self) -> int:
+        """Page rows dropped by the ring (its oldest, for a page that opens late)."""
+        return self.dropped["ring"]
+
+    def ring_len(self) -> int:
+        with self._lock:
+            return len(self._rows)
 
 
-def _num(v: Any) -> float | None:
-    if isinstance(v, bool):
-        return float(v)
-    if isinstance(v, int | float):
-        return float(v) if math.isfinite(v) else None
-    return None
+def _newer(ring: deque[tuple[int, Any]], seq: int) -> list[Any]:
+    """The items of ``ring`` (in sequence order) newer than ``seq``: O(new ones)."""
+    out = []
+    for s, item in reversed(ring):
+        if s <= seq:
+            break
+        out.append(item)
+    out.reverse()
+    return out

@@ -9,12 +9,14 @@ to the session log (``view-refused``) by the loop's own thread, at its next row.
 
 from __future__ import annotations
 
+import json
 import threading
+from pathlib import Path
 from typing import Any
 
-from cadel.hardware.log import log_columns
 from cadel.view.feed import ViewFeed
 from cadel.view.server import ViewControl, ViewServer
+from cadel.view.signals import ViewContext
 
 __all__ = ["LiveView", "STOP_REASON", "TORQUE_OFF_REASON"]
 
@@ -36,9 +38,8 @@ class LiveView:
     """
 
     def __init__(self, plan: Any, host: str = "127.0.0.1", port: int = 0) -> None:
-        n = plan.setup.n_motors
-        cols = log_columns(n, plan.mode, experiment=plan.experiment is not None)
-        self.feed = ViewFeed(cols, plan.dt_s, n)
+        self.context = ViewContext.from_plan(plan)
+        self.feed = ViewFeed(self.context)
         self.stop_request = threading.Event()
         self.torque_off_request = threading.Event()
         self.stop_reason: list[str] = []
@@ -68,8 +69,13 @@ class LiveView:
 
     # the log's side (the loop's thread)
     def bind(self, log: Any) -> None:
-        """Called by the runner with the session's log once it is open."""
+        """Called by the runner with the session's log once it is open (before the first
+        row): the header's sensor streams join the view's context."""
         self.log = log
+        heads = _header_of(getattr(log, "path", None)).get("sensors")
+        if isinstance(heads, list) and heads:
+            self.context.sensor_heads = [h for h in heads if isinstance(h, dict)]
+            self.feed.set_context(self.context)
 
     def listener(self, kind: str, payload: Any) -> None:
         """The session log's listener: the feed, and the refusals written at each row."""
@@ -109,3 +115,15 @@ class _Bound:
 
     def __call__(self, kind: str, payload: Any) -> None:
         self.view.listener(kind, payload)
+
+
+def _header_of(path: Any) -> dict[str, Any]:
+    """The first line of a log file as a dict (empty if it cannot be read)."""
+    if path is None:
+        return {}
+    try:
+        with Path(path).open("rb") as fh:
+            head = json.loads(fh.readline())
+    except (OSError, ValueError):
+        return {}
+    return head if isinstance(head, dict) else {}

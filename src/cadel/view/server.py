@@ -4,6 +4,13 @@ A Starlette application served by uvicorn in a thread of the session's process, 
 127.0.0.1 and a free port by default.  It reads only :class:`~cadel.view.feed.ViewFeed`
 (copies, under a short lock): the control loop never waits for it.
 
+Flow (a page can be slow, hidden, or never read at all): every message is numbered and
+the page acknowledges each one it has drawn; at most :data:`MAX_INFLIGHT` wait for their
+acknowledgement, a page silent for :data:`SEND_TIMEOUT_S` is disconnected, at most
+:data:`MAX_CLIENTS` pages are served at once, and a page's history is sent in pieces of
+:data:`CHUNK_ROWS` rows.  What a page costs is thus bounded here, in the server's thread,
+whatever the browser does; the control loop only ever appends to the feed's inbox.
+
 Security (a therapist's browser has other tabs open):
 
 * the URL carries a random **control token** (``secrets.token_urlsafe``); a second,
@@ -19,9 +26,11 @@ Security (a therapist's browser has other tabs open):
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import secrets
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +49,20 @@ PAGE = (
 
 #: How often a websocket client is sent what is new [s].
 PUSH_PERIOD_S = 0.1
+#: The most rows in one websocket message: a page that opens late (or a replay) gets
+#: its history in pieces, so that no single ``json.dumps`` holds the interpreter lock
+#: (and the control loop's thread) for more than about a millisecond.
+CHUNK_ROWS = 300
+#: Pages connected at once at most: each holds at most one copy of the ring while it
+#: reads, so the view's memory is bounded whatever connects (one more is refused, 1013).
+MAX_CLIENTS = 16
+#: A page acknowledges each message it has drawn (``ack N``); at most this many may be
+#: unacknowledged, so what waits for a slow page is bounded here, not by the kernel's
+#: socket buffers (megabytes on loopback).
+MAX_INFLIGHT = 20
+#: A page that has acknowledged nothing for this long is disconnected (a stalled or
+#: suspended tab frees its place, and what was queued for it) [s].
+SEND_TIMEOUT_S = 10.0
 
 
 @dataclass
@@ -71,18 +94,47 @@ class ViewControl:
             self.on_refused(action, reason)
 
 
-def make_app(feed: ViewFeed, control: ViewControl, origin: Callable[[], str], page: str = PAGE):
+def hello(feed: ViewFeed, control: bool, replay: bool = False) -> dict[str, Any]:
+    """The websocket's first message: what the page draws and how."""
+    ctx = feed.context
+    return {
+        "fields": list(feed.fields),
+        "control": control,
+        "replay": replay,
+        "n_motors": ctx.n_motors,
+        "emg_labels": list(feed.deriver.emg_labels),
+        "summary": ctx.summary,
+        "limits": ctx.limits_for_page(),
+        "notes": list(ctx.notes),
+        "dt_s": ctx.dt_s,
+    }
+
+
+def make_app(
+    feed: ViewFeed,
+    control: ViewControl | None,
+    origin: Callable[[], str],
+    page: str = PAGE,
+    replay: bool = False,
+):
     """The Starlette application of the view.
 
     Parameters
     ----------
     feed : ViewFeed
-    control : ViewControl
+    control : ViewControl or None
+        None for a replay (``cadel view LOG``): no actions, one read-only token.
     origin : callable
         The view's own origin (``http://127.0.0.1:PORT``), known once the server listens.
     page : str
         The page's HTML.
+    replay : bool
     """
+    if control is None:
+        control = ViewControl(stop=_no_action, torque_off=_no_action)
+        control.view_token = control.token  # one token, and it presses nothing
+    clients: set[Any] = set()
+    stalled = [0]  # the pages disconnected for not reading
     from starlette.applications import Starlette
     from starlette.requests import Request
     from starlette.responses import HTMLResponse, JSONResponse
@@ -102,6 +154,8 @@ def make_app(feed: ViewFeed, control: ViewControl, origin: Callable[[], str], pa
         return HTMLResponse(page)
 
     def _check(request: Request, action: str) -> JSONResponse | None:
+        if replay:
+            return JSONResponse({"ok": False, "error": "a replay has no actions"}, status_code=403)
         tok = request.headers.get("x-cadel-token", "")
         if not secrets.compare_digest(tok, control.token):
             why = (
@@ -135,28 +189,50 @@ def make_app(feed: ViewFeed, control: ViewControl, origin: Callable[[], str], pa
 
     async def ws(websocket: WebSocket) -> None:
         tok = websocket.query_params.get("token", "")
-        full = secrets.compare_digest(tok, control.token)
-        if not (full or secrets.compare_digest(tok, control.view_token)):
+        full = secrets.compare_digest(tok, control.token) and not replay
+        if not (
+            full
+            or secrets.compare_digest(tok, control.view_token)
+            or secrets.compare_digest(tok, control.token)
+        ):
             await websocket.close(code=1008)
             return
         got = websocket.headers.get("origin")
         if got is not None and got != origin():
             await websocket.close(code=1008)
             return
+        if len(clients) >= MAX_CLIENTS:
+            await websocket.close(code=1013)  # try again later
+            return
         await websocket.accept()
-        await websocket.send_text(json.dumps({"fields": ["phase", *feed.fields], "control": full}))
+        clients.add(websocket)
         seq = 0
+        link = _Link()
+        reader = asyncio.create_task(link.read_acks(websocket))
         try:
+            await link.send(websocket, hello(feed, full, replay))
             while True:
                 seq, rows, events = feed.since(seq)
-                if rows or events:
-                    msg = {"rows": rows, "events": events, "phase": feed.phase}
-                    await websocket.send_text(json.dumps(msg, default=str))
+                status = feed.status()
+                for i in range(0, max(len(rows), 1), CHUNK_ROWS):
+                    msg = {
+                        "rows": rows[i : i + CHUNK_ROWS],
+                        "events": events if i == 0 else [],
+                        "status": status,
+                    }
+                    await link.send(websocket, msg)
                 await asyncio.sleep(PUSH_PERIOD_S)
-        except (WebSocketDisconnect, RuntimeError):
+        except TimeoutError:
+            stalled[0] += 1
+            with contextlib.suppress(Exception):
+                await websocket.close(code=1008)
+        except (WebSocketDisconnect, RuntimeError, OSError):
             return
+        finally:
+            reader.cancel()
+            clients.discard(websocket)
 
-    return Starlette(
+    app = Starlette(
         routes=[
             Route("/", index),
             Route("/api/stop", stop, methods=["POST"]),
@@ -166,6 +242,50 @@ def make_app(feed: ViewFeed, control: ViewControl, origin: Callable[[], str], pa
             Mount("/static", app=StaticFiles(directory=str(STATIC)), name="static"),
         ]
     )
+    app.state.clients = clients  # the pages connected now
+    app.state.stalled = stalled  # [the pages disconnected for not reading]
+    return app
+
+
+class _Link:
+    """One page's flow control: numbered messages, its acknowledgements, its deadline."""
+
+    def __init__(self) -> None:
+        self.sent = 0
+        self.acked = 0
+        self.t_ack = time.monotonic()
+
+    async def read_acks(self, websocket: Any) -> None:
+        """Take the page's ``ack N`` messages (anything else is ignored)."""
+        with contextlib.suppress(Exception):
+            while True:
+                text = await websocket.receive_text()
+                if text.startswith("ack ") and len(text) < 32:
+                    with contextlib.suppress(ValueError):
+                        n = int(text[4:])
+                        if self.acked < n <= self.sent:
+                            self.acked, self.t_ack = n, time.monotonic()
+
+    async def send(self, websocket: Any, msg: dict[str, Any]) -> None:
+        """Send ``msg`` numbered, once fewer than MAX_INFLIGHT wait for their ack.
+
+        Raises
+        ------
+        TimeoutError
+            The page acknowledged nothing for SEND_TIMEOUT_S.
+        """
+        while self.sent - self.acked >= MAX_INFLIGHT:
+            if time.monotonic() - self.t_ack > SEND_TIMEOUT_S:
+                raise TimeoutError
+            await asyncio.sleep(PUSH_PERIOD_S / 2)
+        self.sent += 1
+        text = json.dumps({**msg, "n": self.sent}, default=str)
+        left = SEND_TIMEOUT_S - (time.monotonic() - self.t_ack)
+        await asyncio.wait_for(websocket.send_text(text), max(left, PUSH_PERIOD_S))
+
+
+def _no_action() -> None:
+    """A replay's buttons (there are none)."""
 
 
 class ViewServer:
@@ -185,16 +305,23 @@ class ViewServer:
     def __init__(
         self,
         feed: ViewFeed,
-        control: ViewControl,
+        control: ViewControl | None,
         host: str = "127.0.0.1",
         port: int = 0,
         page: str = PAGE,
+        replay: bool = False,
     ) -> None:
         self.host, self.port = host, int(port)
+        if control is None:
+            control = ViewControl(stop=_no_action, torque_off=_no_action)
+            control.view_token = control.token
         self.control = control
-        self.app = make_app(feed, control, lambda: self.origin, page)
+        self.feed = feed
+        self.app = make_app(feed, control, lambda: self.origin, page, replay=replay)
         self._server: Any = None
         self._thread: threading.Thread | None = None
+        self._pumping = threading.Event()
+        self._pump_thread: threading.Thread | None = None
 
     @property
     def origin(self) -> str:
@@ -211,8 +338,6 @@ class ViewServer:
         return f"{self.origin}/?token={self.control.view_token}"
 
     def start(self, timeout_s: float = 10.0) -> ViewServer:
-        import time
-
         import uvicorn
 
         config = uvicorn.Config(
@@ -229,10 +354,25 @@ class ViewServer:
                 )
             time.sleep(0.01)
         self.port = int(self._server.servers[0].sockets[0].getsockname()[1])
+        # the feed is drained on the view's side even with no page open (the ring then
+        # holds the history a page that opens late is sent)
+        self._pumping.set()
+        self._pump_thread = threading.Thread(target=self._pump, name="cadel-view-pump", daemon=True)
+        self._pump_thread.start()
         return self
 
+    def _pump(self) -> None:
+        from cadel.view.feed import PUMP_PERIOD_S
+
+        while self._pumping.is_set():
+            self.feed.pump()
+            time.sleep(PUMP_PERIOD_S)
+
     def stop(self) -> None:
+        self._pumping.clear()
         if self._server is not None:
             self._server.should_exit = True
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        if self._pump_thread is not None:
+            self._pump_thread.join(timeout=5.0)
