@@ -1,8 +1,9 @@
 """``cadel run --view`` on the lock-step emulator: the page's Stop reaches the loop.
 
 The session runs at most at real time (``pace = 1``) so that a client thread acts while
-it runs; the check counts control periods from the moment the view received the click
-to the loop's stop, so it does not depend on the machine's load.
+it runs; the check counts control periods from the moment the view's process received
+the click (it stamps it with the loop's period, shared in memory) to the loop's stop, so
+it does not depend on the machine's load.
 """
 
 from __future__ import annotations
@@ -28,21 +29,11 @@ from cadel.view.live import STOP_REASON, LiveView  # noqa: E402
 def test_stop_from_the_view_ends_the_motion_through_the_controlled_stop(tmp_path):
     plan = prepare_session(short_scenario("pwm", "pid-thesis"))
     view = LiveView(plan).start()
-    clicked: list[int] = []
-    orig = view.control.stop
-
-    def stop_and_note() -> None:  # the period the session was in when the click arrived
-        row = view.feed.last_row
-        assert row is not None
-        clicked.append(int(row[view.feed.columns.index("period")]))
-        orig()
-
-    view.control.stop = stop_and_note
 
     def click() -> None:
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end:
-            if view.feed.phase == "cycle":
+            if view.loop_period > 100:  # the cycle phase (settle: 50 periods)
                 time.sleep(0.5)
                 h = {"x-cadel-token": view.control.token, "origin": view.server.origin}
                 httpx.post(view.server.origin + "/api/stop", headers=h)
@@ -69,6 +60,8 @@ def test_stop_from_the_view_ends_the_motion_through_the_controlled_stop(tmp_path
     log = read_log(tmp_path / "v.jsonl")
     stop = log.events_named("interrupt")[0]
     assert stop["reason"] == STOP_REASON
-    assert clicked and stop["period"] - clicked[0] <= 2, (stop["period"], clicked)
+    # the view's process stamps the click with the loop's period at its arrival
+    clicked = view.click_period
+    assert clicked is not None and 0 <= stop["period"] - clicked <= 2, (stop["period"], clicked)
     assert set(log.columns["phase"][stop["period"] + 1 :]) == {"stop"}  # the controlled stop
     assert res.stop.ok

@@ -96,8 +96,9 @@ def test_the_page_follows_the_session_and_its_stop_button_stops_it(tmp_path):
                 view.stop_request.set()
                 th.join(30)
     res = out["res"]
-    # the session's first logged row to the page holding it: the view pushes every 0.1 s
-    # and drains the loop's inbox every 0.05 s; 1 s is the bound, with no margin
+    # the session's first logged row to the page holding it: the view's process follows
+    # the log every 0.1 s and pushes every 0.1 s; 1 s is the bound, no margin
+    print(f"the page had the session's first row {first_data_s:.3f} s after it was logged")
     assert 0.0 <= first_data_s < 1.0, first_data_s
     assert phases[0] in ("settle", "home") or phases[0].startswith("cycle"), phases
     assert res.reason == STOP_REASON

@@ -1184,11 +1184,24 @@ class LockstepClock:
         if not (math.isfinite(pace) and pace >= 0):
             raise ConfigError(f"pace must be a finite number >= 0, got {pace!r}")
         self.emulator = emulator
-        self.pace = float(pace)
         self._host: Callable[[], int] | None = None
         self._offset = 0
+        self.pace = float(pace)
+
+    @property
+    def pace(self) -> float:
+        """At most this many times real time (0: as fast as the host goes)."""
+        return self._pace_factor
+
+    @pace.setter
+    def pace(self, value: float) -> None:
+        # paced from now on: a pace set after a calibration does not let the session
+        # run unpaced until it has caught up with the real time since the clock was made
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(f"pace must be a finite number >= 0, got {value!r}")
+        self._pace_factor = float(value)
         self._wall0 = time.monotonic()
-        self._t0 = emulator.clock_s
+        self._t0 = self.emulator.clock_s
 
     def attach_host(self, bytes_written: Callable[[], int]) -> None:
         """Follow a host port's count of written bytes (called by the bus when it opens,
@@ -1211,7 +1224,7 @@ class LockstepClock:
 
     def _pace(self, clock_s: float) -> None:
         """With ``pace`` > 0, wait on the wall clock until emulated time ``clock_s`` [s] is
-        at most ``pace`` times the real time since this clock was made."""
+        at most ``pace`` times the real time since the pace was set."""
         if self.pace > 0:
             wait = self._wall0 + (clock_s - self._t0) / self.pace - time.monotonic()
             if wait > 0:

@@ -1,9 +1,12 @@
-"""What the live view shows, fed by the session log as it is written, never blocking it.
+"""What the view's page shows of a session log, fed row by row, bounded everywhere.
 
-:class:`ViewFeed` is a :class:`~cadel.hardware.log.LogWriter` listener (the hook ``cadel
-run --lsl`` uses too).  On the control loop's thread it does one thing: it appends the
-row or event to a bounded inbox (a ``deque`` append, atomic under the interpreter lock,
-no lock of the view's taken).  Everything else runs on the view's own thread
+:class:`ViewFeed` takes a log's rows and events as a
+:class:`~cadel.hardware.log.LogWriter` listener would (``feed("row", values)``); in
+``cadel run --view`` and ``cadel view LOG`` a :class:`~cadel.view.replay.LogFollower`
+reading the log file feeds it, in the view's own process for a live session
+(:mod:`cadel.view.live`).  Taking a row does one thing: it appends it to a bounded inbox
+(a ``deque`` append, no lock of the view's taken).  Everything else runs on the view's
+thread
 (:meth:`ViewFeed.pump`, called by the server every :data:`PUMP_PERIOD_S`): the page's
 signals (:class:`~cadel.view.signals.RowDeriver`: the elbow angle per motor, the cable
 tension, each monitor's use of its limit, the EMG envelope, the loop's jitter),
@@ -85,8 +88,13 @@ class ViewFeed:
         self.set_context(context)
 
     def set_context(self, context: ViewContext) -> None:
-        """What the page derives from (the runner's log header adds the sensors)."""
+        """What the page derives from (the log's header adds the sensors to the plan's).
+
+        The page's fields may change: the rows kept so far are dropped, and
+        :attr:`context_version` tells the server to send its pages the new fields."""
         with self._lock:
+            self.context_version = getattr(self, "context_version", -1) + 1
+            self._rows.clear()
             self.context = context
             self.columns = context.columns
             self.n_motors = context.n_motors
@@ -208,9 +216,15 @@ class ViewFeed:
 
     def since(self, seq: int) -> tuple[int, list[list[Any]], list[dict[str, Any]]]:
         """``(last, rows, events)`` newer than ``seq`` (copies; ``last`` for the next call)."""
+        return self.since_versioned(seq)[1:]
+
+    def since_versioned(self, seq: int) -> tuple[int, int, list[list[Any]], list[dict[str, Any]]]:
+        """``(context_version, last, rows, events)``: :meth:`since` with the version of the
+        context the rows were derived in (taken together, under the lock)."""
         with self._lock:
             self._pump()
-            return self._seq, _newer(self._rows, seq), _newer(self._events, seq)
+            v = self.context_version
+            return v, self._seq, _newer(self._rows, seq), _newer(self._events, seq)
 
     @property
     def dropped_rows(self) -> int:

@@ -84,10 +84,15 @@ class LogFollower:
         The rows' width (the header's columns).
     offset : int
         Where the rows start (after the header line) [bytes].
+    poll_s : float
+        How often to look for more at the end of the file [s].
     """
 
-    def __init__(self, path: str | Path, feed: ViewFeed, width: int, offset: int) -> None:
+    def __init__(
+        self, path: str | Path, feed: ViewFeed, width: int, offset: int, poll_s: float = POLL_S
+    ) -> None:
         self.path = Path(path)
+        self.poll_s = float(poll_s)
         self.feed, self.width = feed, int(width)
         self._pos = int(offset)
         self._partial = b""
@@ -190,7 +195,7 @@ class LogFollower:
             if self.complete:
                 return
             if n == 0:
-                self._stop.wait(POLL_S)
+                self._stop.wait(self.poll_s)
 
 
 def replay_feed(path: str | Path, **feed_options: Any) -> tuple[ViewFeed, LogFollower]:

@@ -50,8 +50,8 @@ PAGE = (
 #: How often a websocket client is sent what is new [s].
 PUSH_PERIOD_S = 0.1
 #: The most rows in one websocket message: a page that opens late (or a replay) gets
-#: its history in pieces, so that no single ``json.dumps`` holds the interpreter lock
-#: (and the control loop's thread) for more than about a millisecond.
+#: its history in pieces (300 rows of 22 fields: about 3 ms of ``json.dumps``, in the
+#: view's own process), so that the other pages wait that long at most.
 CHUNK_ROWS = 300
 #: Pages connected at once at most: each holds at most one copy of the ring while it
 #: reads, so the view's memory is bounded whatever connects (one more is refused, 1013).
@@ -187,6 +187,26 @@ def make_app(
         control.torque_off()
         return JSONResponse({"ok": True})
 
+    async def status(request: Request) -> JSONResponse:
+        """What the view holds and serves now (either token): for the operator and tests."""
+        tok = request.query_params.get("token", "")
+        if not (
+            secrets.compare_digest(tok, control.token)
+            or secrets.compare_digest(tok, control.view_token)
+        ):
+            return JSONResponse({"ok": False, "error": "refused: no token"}, status_code=403)
+        return JSONResponse(
+            {
+                "ok": True,
+                "clients": len(clients),
+                "stalled": stalled[0],
+                "ring_rows": feed.ring_len(),
+                "dropped": dict(feed.dropped),
+                "rss_mb": _rss_mb(),
+                "phase": feed.phase,
+            }
+        )
+
     async def ws(websocket: WebSocket) -> None:
         tok = websocket.query_params.get("token", "")
         full = secrets.compare_digest(tok, control.token) and not replay
@@ -210,9 +230,13 @@ def make_app(
         link = _Link()
         reader = asyncio.create_task(link.read_acks(websocket))
         try:
+            version = feed.context_version
             await link.send(websocket, hello(feed, full, replay))
             while True:
-                seq, rows, events = feed.since(seq)
+                now, seq, rows, events = feed.since_versioned(seq)
+                if now != version:  # new fields (the log's header): the page rebuilds first
+                    version = now
+                    await link.send(websocket, hello(feed, full, replay))
                 status = feed.status()
                 for i in range(0, max(len(rows), 1), CHUNK_ROWS):
                     msg = {
@@ -237,6 +261,7 @@ def make_app(
             Route("/", index),
             Route("/api/stop", stop, methods=["POST"]),
             Route("/api/torque-off", torque_off, methods=["POST"]),
+            Route("/api/status", status),
             WebSocketRoute("/ws", ws),
             # the page's script and style, served by cadel: nothing from a CDN
             Mount("/static", app=StaticFiles(directory=str(STATIC)), name="static"),
@@ -282,6 +307,18 @@ class _Link:
         text = json.dumps({**msg, "n": self.sent}, default=str)
         left = SEND_TIMEOUT_S - (time.monotonic() - self.t_ack)
         await asyncio.wait_for(websocket.send_text(text), max(left, PUSH_PERIOD_S))
+
+
+def _rss_mb() -> float | None:
+    """This process's resident memory [MiB] (Linux's /proc; None elsewhere)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
 
 
 def _no_action() -> None:

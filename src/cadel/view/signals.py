@@ -197,6 +197,13 @@ class RowDeriver:
         self.n = n
         idx = {name: i for i, name in enumerate(c)}
         self._i = idx
+        wanted = ["host_time_s", "loop_period_s", "alpha_ref_rad", "alpha_rad", "ok"]
+        wanted += ["cycle", "period"]
+        for base in ("theta_rad", "omega_rad_s", "pwm_duty", "load_fraction", "voltage_v"):
+            wanted += [f"{base}_{k}" for k in range(1, n + 1)]
+        wanted += [f"temperature_c_{k}" for k in range(1, n + 1)]
+        self._take = [idx[name] for name in wanted if name in idx]
+        self._take_pos = {name: j for j, name in enumerate(x for x in wanted if x in idx)}
         self.fields = ["t_s", "cycle", "period", "alpha_ref_deg", "alpha_deg", "error_deg"]
         self.fields += [f"alpha_deg_{k}" for k in range(1, n + 1)]
         self.fields += [f"pwm_pct_{k}" for k in range(1, n + 1)]
@@ -297,14 +304,18 @@ class RowDeriver:
         ``n_before`` rows already seen); updates the gauges and the jitter window."""
         if not rows:
             return []
-        i = self._i
         n = self.n
+        # the numeric columns read, as one float array (null -> NaN) in one conversion
+        try:
+            arr = np.array([[r[k] for k in self._take] for r in rows], dtype=float)
+        except (TypeError, ValueError):  # a damaged row: value by value
+            arr = np.array([[_f(r[k]) for k in self._take] for r in rows], dtype=float)
+        nan = np.full(len(rows), np.nan)
+        pos = self._take_pos
 
         def col(name: str) -> np.ndarray:
-            k = i.get(name)
-            if k is None:
-                return np.full(len(rows), np.nan)
-            return np.array([_f(r[k]) for r in rows], dtype=float)
+            j = pos.get(name)
+            return nan if j is None else arr[:, j]
 
         t = col("host_time_s")
         per = col("loop_period_s")
