@@ -20,7 +20,14 @@ rounds) so that a drift of the machine's load biases none:
 * **server only** (``--conditions "no view,view,server only"``): the view started and
   given to the session, no tab open: the view's own cost (its server and the page's
   signals, in whichever process :class:`~cadel.view.live.LiveView` runs them) told from
-  the browser's (CPU time on the same cores).
+  the browser's (CPU time on the same cores);
+* **idle browser**: as "view", the browser started in the scheduler's idle class
+  (``chrt --idle 0``, as the view's own process runs): what a lab gets by starting its
+  browser so on the session's machine (or by opening the page on another one);
+* **cpu-matched** (in the default set): no view, but a busy process (nice 0) taking the
+  share of a core the browser's processes took in the round's "view" session (measured
+  from /proc): the control that tells the view's design from the machine's cores, as any
+  program of that appetite beside the session does the same to the loop.
 
 The browser runs as a therapist's would, without the right to raise its threads'
 priority: run by root (as here) Chromium puts its display and I/O threads at nice -8,
@@ -41,7 +48,8 @@ average is printed before and after each session.
 Usage::
 
     .venv/bin/python benchmarks/bench_view_jitter.py [--rates 100,500] [--seconds 20]
-        [--repeats 2] [--conditions "no view,view,server only"] [--browser-priority root]
+        [--repeats 2] [--conditions "no view,view,cpu-matched,server only"]
+        [--browser-priority root]
 """
 
 from __future__ import annotations
@@ -79,8 +87,10 @@ SHORT = (
     "trajectory.segments=[{to_deg=20.0, duration_s=2.0, pause_s=0.5},{to_deg=0.0, duration_s=2.0}]"
 )
 #: The conditions: the baseline; the view with a tab open on it; the view with no tab
-#: (its own cost, without the browser's).
-CONDITIONS = ("no view", "view", "server only")
+#: (its own cost, without the browser's); no view, but a busy process taking the share of
+#: a core the browser took in the round's "view" session (the control: what any program
+#: of that appetite does to the loop on these cores).
+CONDITIONS = ("no view", "view", "server only", "cpu-matched", "idle browser")
 #: The issue's target: the p99 period with the view within this fraction of without.
 TARGET = 0.10
 #: The tab's start-up (its scripts compiled, the first layout) before the session [s].
@@ -100,6 +110,9 @@ class Run:
     end: str
     page_rows: int | None
     load: tuple[float, float]
+    #: The share of a core the browser's processes took ("view"), or the busy process
+    #: was set to take ("cpu-matched").
+    cpu_share: float | None = None
 
     @property
     def nominal_s(self) -> float:
@@ -182,10 +195,45 @@ def calibrate(port: str, sc, plan):
         bus.close()
 
 
+def cpu_seconds(name_part: str) -> float:
+    """CPU time [s] of this host's processes whose name holds ``name_part``."""
+    total = 0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        if name_part in text[text.find("(") + 1 : text.rfind(")")]:
+            f = text[text.rfind(")") + 2 :].split()
+            total += int(f[11]) + int(f[12])
+    return total / os.sysconf("SC_CLK_TCK")
+
+
+#: A process busy for ``share`` of every 10 ms (nice 0, as a browser's threads).
+HOG = (
+    "import sys, time\n"
+    "d = float(sys.argv[1]) * 0.01\n"
+    "while True:\n"
+    "    t = time.perf_counter() + d\n"
+    "    while time.perf_counter() < t: pass\n"
+    "    time.sleep(0.01 - d)\n"
+)
+
+
 def one_session(
-    port: str, rate: float, cycles: int, cond: str, repeat: int, chromium: str, log: Path
+    port: str,
+    rate: float,
+    cycles: int,
+    cond: str,
+    repeat: int,
+    chromium: str,
+    log: Path,
+    share: float | None = None,
 ) -> Run:
-    """A session at ``rate`` in condition ``cond`` (see :data:`CONDITIONS`)."""
+    """A session at ``rate`` in condition ``cond`` (see :data:`CONDITIONS`); ``share``:
+    the busy process's share of a core ("cpu-matched")."""
+    import subprocess
+
     from playwright.sync_api import sync_playwright
 
     from cadel.view.live import LiveView
@@ -204,22 +252,40 @@ def one_session(
         )
 
     page_rows = None
+    cpu_share = None
     load0 = os.getloadavg()[0]
     if cond == "no view":
         res = session()
+    elif cond == "cpu-matched":
+        cpu_share = min(max(share or 0.0, 0.01), 0.99)
+        hog = subprocess.Popen([sys.executable, "-c", HOG, str(cpu_share)])
+        try:
+            res = session()
+        finally:
+            hog.kill()
+            hog.wait()
     else:
         lv = LiveView(plan).start()
         try:
             if cond == "server only":
                 res = session(**lv.run_session_arguments())
             else:
+                exe = chromium
+                if cond == "idle browser":
+                    exe = str(log.with_suffix(".idle-browser"))
+                    Path(exe).write_text(
+                        f'#!/bin/sh\nexec {shutil.which("chrt")} --idle 0 {chromium} "$@"\n'
+                    )
+                    Path(exe).chmod(0o755)
                 with sync_playwright() as pw:
-                    browser = pw.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+                    browser = pw.chromium.launch(executable_path=exe, args=["--no-sandbox"])
                     page = browser.new_page(viewport={"width": 1200, "height": 900})
                     page.goto(lv.server.url)
                     page.wait_for_load_state("load")
                     time.sleep(SETTLE_S)
+                    c0, w0 = cpu_seconds("chrom"), time.monotonic()
                     res = session(**lv.run_session_arguments())
+                    cpu_share = (cpu_seconds("chrom") - c0) / (time.monotonic() - w0)
                     time.sleep(0.3)  # the last push (every 0.1 s)
                     page_rows = int(page.evaluate(ROWS_JS))
                     browser.close()
@@ -231,7 +297,9 @@ def one_session(
     end = "ok" if res.completed else (res.violation.monitor if res.violation else res.reason)
     if len(per) < 2:
         raise RuntimeError(f"the session logged no cycle phase (it ended: {end})")
-    return Run(rate, cond, repeat, np.asarray(per, dtype=float), end, page_rows, (load0, load1))
+    return Run(
+        rate, cond, repeat, np.asarray(per, dtype=float), end, page_rows, (load0, load1), cpu_share
+    )
 
 
 def print_run(r: Run) -> None:
@@ -242,7 +310,8 @@ def print_run(r: Run) -> None:
         f"{r.rate_hz:6.0f} {r.cond:>12} {r.repeat:>3} {len(r.periods):>7}"
         f" {s['achieved']:7.1f}Hz {ms['median']:7.3f} {ms['p99']:7.3f} {ms['jitter']:7.3f}"
         f" {ms['dev99']:7.3f} {ms['max']:7.3f} {r.end:>5} {rows:>6}"
-        f"   {r.load[0]:4.2f}->{r.load[1]:4.2f}",
+        f"   {r.load[0]:4.2f}->{r.load[1]:4.2f}"
+        + ("" if r.cpu_share is None else f"   cpu {100 * r.cpu_share:.0f} % of a core"),
         flush=True,
     )
 
@@ -293,7 +362,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2, help="rounds of the conditions per rate")
     ap.add_argument(
         "--conditions",
-        default="no view,view",
+        default="no view,view,idle browser,cpu-matched",
         help="comma-separated, run in this order each round: " + ", ".join(CONDITIONS),
     )
     ap.add_argument(
@@ -309,6 +378,10 @@ def main() -> None:
     rates = [float(r) for r in args.rates.split(",")]
     conds = [c.strip() for c in args.conditions.split(",")]
     bad = [c for c in conds if c not in CONDITIONS]
+    if "cpu-matched" in conds and (
+        "view" not in conds or conds.index("view") > conds.index("cpu-matched")
+    ):
+        sys.exit("--conditions: cpu-matched takes the share of the round's view: put view first")
     if bad or "no view" not in conds:
         sys.exit(f"--conditions: {bad or 'no view missing'}; choose from {', '.join(CONDITIONS)}")
     with tempfile.TemporaryDirectory(prefix="bench-view-") as tmp:
@@ -336,10 +409,13 @@ def main() -> None:
             for rate in rates:
                 runs: list[Run] = []
                 for k in range(1, args.repeats + 1):
+                    share = None  # the browser's, in this round's "view" session
                     for i, cond in enumerate(conds):
                         log = Path(tmp) / f"{rate:g}-{k}-{i}.jsonl"
                         try:
-                            run = one_session(port, rate, cycles, cond, k, chromium, log)
+                            run = one_session(port, rate, cycles, cond, k, chromium, log, share)
+                            if cond == "view":
+                                share = run.cpu_share
                         except Exception as err:  # noqa: BLE001 - reported; the others still run
                             print(
                                 f"{rate:6.0f} {cond:>12} {k:>3} failed: {type(err).__name__}: {err}"

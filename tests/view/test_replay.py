@@ -81,7 +81,12 @@ def test_a_log_being_written_is_followed_to_its_end(session_log, tmp_path):
     whole, _ = replay_feed(session_log)
     assert view.follower.state() == "complete"
     assert 0 < seen_growing[0] < len(_page_rows(whole))  # shown while it grew
-    assert _page_rows(view.feed) == _page_rows(whole)  # and nothing lost or doubled
+    # and nothing lost or doubled: the same page rows (the filters' state carried over the
+    # reads' boundaries, equal to the last bits of rounding)
+    got, want = _page_rows(view.feed), _page_rows(whole)
+    assert len(got) == len(want)
+    for g, w in zip(got, want, strict=True):
+        assert g[0] == w[0] and g[1:] == pytest.approx(w[1:], rel=1e-9, abs=1e-12)
     assert view.follower.bad_lines == 0
 
 

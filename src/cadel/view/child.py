@@ -24,8 +24,8 @@ import sys
 import threading
 from typing import Any
 
-#: The child's niceness added to the session's (it yields the cores to the loop).
-CHILD_NICE = 10
+#: The child's niceness added to the session's, where the idle class is not available.
+CHILD_NICE = 19
 #: How often the child follows the log [s]: each read costs about 0.5 ms of fixed work
 #: (numpy on a few rows); so, with no page open, the view's process takes about 3 % of a
 #: core at 100 Hz and 7 % at 500 Hz (measured on the lock-step emulator at real time).
@@ -34,8 +34,7 @@ FOLLOW_POLL_S = 0.1
 
 def main() -> int:
     """The child's life: configure, serve, follow, stop at the end of its input."""
-    with contextlib.suppress(OSError):
-        os.nice(CHILD_NICE)
+    lower_priority()
     out_lock = threading.Lock()
 
     def say(obj: dict[str, Any]) -> None:
@@ -95,6 +94,26 @@ def main() -> int:
             follower.stop()
         server.stop()
     return 0
+
+
+def lower_priority() -> str:
+    """Run this process in the scheduler's idle class (Linux ``SCHED_IDLE``): it runs on
+    what the session and the emulator leave of the cores and never preempts them when it
+    wakes (a nice level does: a woken task that has slept is placed ahead, and the
+    view's bursts of work then delayed 1 % of a 500 Hz loop's periods by milliseconds,
+    measured with benchmarks/bench_view_jitter.py).  Lowering one's own priority needs no
+    privilege.  Elsewhere: the lowest nice level.  Returns what was done."""
+    idle = getattr(os, "SCHED_IDLE", None)
+    if idle is not None:
+        try:
+            os.sched_setscheduler(0, idle, os.sched_param(0))
+            return "SCHED_IDLE"
+        except OSError:
+            pass
+    with contextlib.suppress(OSError):
+        os.nice(CHILD_NICE)
+        return f"nice +{CHILD_NICE}"
+    return "unchanged"
 
 
 def _warm_up(ctx: Any) -> None:

@@ -208,10 +208,8 @@ class LiveView:
     # -- the process ------------------------------------------------------------------
     def start(self, timeout_s: float = START_TIMEOUT_S) -> LiveView:
         """Start the view's process; returns once its server listens."""
-        import cadel
-
         env = dict(os.environ)
-        root = str(Path(cadel.__file__).resolve().parents[1])
+        root = str(Path(__file__).resolve().parents[2])  # the folder holding the package
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "cadel.view.child"],

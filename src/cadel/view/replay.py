@@ -104,6 +104,7 @@ class LogFollower:
         self.complete = False
         self._last_growth = time.monotonic()
         self._size = -1
+        self._fd: int | None = None
 
     def start(self) -> LogFollower:
         self._thread = threading.Thread(target=self._run, name="cadel-view-follow", daemon=True)
@@ -114,6 +115,13 @@ class LogFollower:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        self.close()
+
+    def close(self) -> None:
+        """Close the file (a later read opens it again)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
     def state(self) -> str:
         """``complete``, ``growing`` or ``stale`` (no ``end`` and no growth for STALE_S)."""
@@ -142,7 +150,9 @@ class LogFollower:
     def read_available(self) -> int:
         """Read what the file holds beyond the last read; the complete lines taken."""
         try:
-            size = os.stat(self.path).st_size
+            if self._fd is None:
+                self._fd = _open_quietly(self.path)
+            size = os.fstat(self._fd).st_size
         except OSError:
             return 0
         if size != self._size:
@@ -150,9 +160,10 @@ class LogFollower:
             self._last_growth = time.monotonic()
         if size <= self._pos:
             return 0
-        with self.path.open("rb") as fh:
-            fh.seek(self._pos)
-            chunk = fh.read(min(size - self._pos, 8 << 20))
+        try:
+            chunk = os.pread(self._fd, min(size - self._pos, 8 << 20), self._pos)
+        except OSError:
+            return 0
         self._pos += len(chunk)
         data = self._partial + chunk
         lines = data.split(b"\n")
@@ -198,6 +209,25 @@ class LogFollower:
                 self._stop.wait(self.poll_s)
 
 
+def _open_quietly(path: Path) -> int:
+    """The log open for reading, without updating its access time where allowed.
+
+    A log being written has its modification time ahead of its access time at every row,
+    so with ``relatime`` every read of it would update the access time, a write to the
+    inode the session's writes update too; ``O_NOATIME`` spares it (no difference to the
+    loop's timing was measurable on this machine, benchmarks/bench_view_jitter.py).  The
+    descriptor stays open: no path lookup per read.
+    """
+    flags = os.O_RDONLY | getattr(os, "O_CLOEXEC", 0)
+    noatime = getattr(os, "O_NOATIME", 0)
+    if noatime:
+        try:
+            return os.open(path, flags | noatime)
+        except PermissionError:  # O_NOATIME needs the file's owner
+            pass
+    return os.open(path, flags)
+
+
 def replay_feed(path: str | Path, **feed_options: Any) -> tuple[ViewFeed, LogFollower]:
     """A feed holding what a log holds now, read in this thread (no server, no polling).
 
@@ -213,6 +243,7 @@ def replay_feed(path: str | Path, **feed_options: Any) -> tuple[ViewFeed, LogFol
     follower = LogFollower(path, feed, len(ctx.columns), offset)
     while follower.read_available():
         pass
+    follower.close()
     feed.extra_status = {"log": follower.note(), "log_state": follower.state()}
     return feed, follower
 

@@ -19,6 +19,10 @@ rows into the page's signals, in the page's units (deg, %, N, ms; SI until here)
   chain, causal) from the log's ``sensor`` events, against ``sensors.emg.threshold_mvc``.
 
 Nothing here runs on the control loop's thread (:mod:`cadel.view.feed`).
+
+Long module: the context (what a header says) and the deriver (what a row shows) are one
+idea, the page's signals, and the gauges' definitions must sit beside the rows they are
+computed from; split, each half would import the other's private layout of columns.
 """
 
 from __future__ import annotations
@@ -327,27 +331,26 @@ class RowDeriver:
         volt = np.column_stack([col(f"voltage_v_{k}") for k in range(1, n + 1)]) if n else None
         temp = np.column_stack([col(f"temperature_c_{k}") for k in range(1, n + 1)]) if n else None
         ok = col("ok")
-        for p in per[np.isfinite(per)]:
-            self.periods.append(float(p))
+        self.periods.extend(per[np.isfinite(per)].tolist())
+        # the page's rows of this batch (every ``every``-th log row)
+        kept = np.flatnonzero((n_before + np.arange(len(rows))) % every == 0)
         m = self.ctx.model
         alpha_k = np.full((len(rows), n), np.nan)
         tension = np.full((len(rows), n), np.nan)
         if m is not None and th is not None and w is not None:
             geo = m.geometry
-            for k in range(n):
-                alpha_k[:, k] = _elbow(geo, th[:, k])
-            acc = self._accel(t, w)
-            tension = m.cable_tension_from_load(load, volt, w, a[:, None], acc)
+            acc = self._accel(t, w)  # every row: the filter's state
+            if kept.size and load is not None and volt is not None:
+                for k in range(n):
+                    alpha_k[kept, k] = _elbow(geo, th[kept, k])
+                tension[kept] = m.cable_tension_from_load(
+                    load[kept], volt[kept], w[kept], a[kept, None], acc[kept]
+                )
         use = self._uses(t, per, a_ref, a, th, w, volt, temp, ok)
+        groups = self._group_maxima(use, kept)
         out: list[list[Any]] = []
         cyc, period = col("cycle"), col("period")
-        for r in range(len(rows)):
-            for g, u in use.items():
-                if math.isfinite(u[r]):
-                    self._peak[g] = max(self._peak.get(g, 0.0), float(u[r]))
-                    self._group[g] = max(self._group.get(g, 0.0), float(u[r]))
-            if (n_before + r) % every:
-                continue
+        for i, r in enumerate(kept):
             err = a_ref[r] - a[r]
             vals = [t[r], cyc[r], period[r], _deg(a_ref[r]), _deg(a[r]), _deg(err)]
             vals += [_deg(alpha_k[r, k]) for k in range(n)]
@@ -355,8 +358,7 @@ class RowDeriver:
             vals += [_num(tension[r, k]) for k in range(n)]
             vals += [_num(1e3 * per[r])]
             vals += [_num(100.0 * lv) for lv in self._emg_level]
-            vals += [self._group.get(g) for g in self.gauge_names]
-            self._group = {}
+            vals += [groups[g][i] if g in groups else None for g in self.gauge_names]
             out.append(vals)
         last = len(rows) - 1
         disabled = set(self.ctx.limits.disabled) if self.ctx.limits is not None else set()
@@ -379,18 +381,60 @@ class RowDeriver:
         med, p99 = float(np.median(p)), float(np.percentile(p, 99))
         return {"median_ms": 1e3 * med, "p99_ms": 1e3 * p99, "jitter_p99_ms": 1e3 * (p99 - med)}
 
+    def _group_maxima(
+        self, use: dict[str, np.ndarray], kept: np.ndarray
+    ) -> dict[str, list[float | None]]:
+        """Each gauge's largest use over the log rows each page row stands for (since the
+        page row before it, across batches), and the session's peak; vectorised."""
+        out: dict[str, list[float | None]] = {}
+        starts = np.concatenate([[0], kept[:-1] + 1]) if kept.size else np.zeros(0, int)
+        for g, u in use.items():
+            v = np.where(np.isfinite(u), u, -np.inf)
+            if v.size and np.isfinite(v).any():
+                self._peak[g] = max(self._peak.get(g, 0.0), float(np.max(v)))
+            carry = self._group.get(g, -math.inf)
+            vals: list[float | None] = []
+            if kept.size:
+                # segments [start_i, kept_i]: up to the last page row, the rest carried
+                seg = np.maximum.reduceat(v[: kept[-1] + 1], starts)
+                seg[0] = max(float(seg[0]), carry)
+                vals = [float(x) if math.isfinite(x) else None for x in seg]
+                rest = v[kept[-1] + 1 :]
+                carry = float(np.max(rest)) if rest.size else -math.inf
+            elif v.size:
+                carry = max(carry, float(np.max(v)))
+            self._group[g] = carry
+            out[g] = vals
+        return out
+
     def _accel(self, t: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """The shafts' acceleration, a first-order filtered derivative of their speed."""
-        out = np.zeros_like(w)
-        for r in range(len(t)):
-            if self._w_prev is not None and np.all(np.isfinite(w[r])):
-                dt = t[r] - self._t_prev
-                if math.isfinite(dt) and dt > 0:
-                    d = (w[r] - self._w_prev) / dt
-                    self._acc += dt / (ACCEL_FILTER_S + dt) * (d - self._acc)
-            if np.all(np.isfinite(w[r])):
-                self._w_prev, self._t_prev = w[r].copy(), float(t[r])
-            out[r] = self._acc
+        """The shafts' acceleration, a first-order filtered derivative of their speed
+        (time constant :data:`ACCEL_FILTER_S`; a row without a finite speed holds it)."""
+        from scipy.signal import lfilter
+
+        good = np.all(np.isfinite(w), axis=1) & np.isfinite(t)
+        out = np.repeat(self._acc[None, :], len(t), axis=0)
+        if not good.any():
+            return out
+        tg, wg = t[good], w[good]
+        if self._w_prev is not None:
+            tg = np.concatenate([[self._t_prev], tg])
+            wg = np.vstack([self._w_prev, wg])
+        if len(tg) >= 2:
+            dt = np.diff(tg)
+            d = np.diff(wg, axis=0) / np.where(dt > 0, dt, np.inf)[:, None]
+            step = float(np.median(dt[dt > 0])) if np.any(dt > 0) else 0.0
+            g = step / (ACCEL_FILTER_S + step) if step > 0 else 0.0
+            # a[k] = a[k-1] + g (d[k] - a[k-1]): one recursive filter per motor
+            acc, _ = lfilter([g], [1.0, g - 1.0], d, axis=0, zi=((1 - g) * self._acc)[None, :])
+            idx = np.flatnonzero(good)
+            out[idx[-len(acc) :]] = acc
+            self._acc = acc[-1].copy()
+        self._w_prev, self._t_prev = wg[-1].copy(), float(tg[-1])
+        # rows without a speed of their own hold the value before them
+        for r in range(1, len(t)):
+            if not good[r]:
+                out[r] = out[r - 1]
         return out
 
     def _uses(self, t, per, a_ref, a, th, w, volt, temp, ok) -> dict[str, np.ndarray]:
